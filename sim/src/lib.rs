@@ -1,0 +1,53 @@
+//! `momart-sim`: the simulated Fetch mobile manipulator of momart.
+//!
+//! One [`Env`] is driven by everything else in the project: the teleoperation server, the
+//! dataset tools and the training rollouts. It holds a rapier multibody Fetch loaded from
+//! `assets/robots/fetch/fetch.urdf`, the controllers that turn the paper's 10-D action into motor
+//! commands at 20 Hz, CPU-rendered RGB-D cameras and a laser, and a task that builds the scene and
+//! judges progress. Every step is deterministic, and the whole state can be saved, restored and
+//! digested.
+//!
+//! ```no_run
+//! use momart_sim::{Action, Env, EnvConfig};
+//! let mut env = Env::new(EnvConfig::new("lift-bowl"), 1)?;
+//! for _ in 0..20 {
+//!     let outcome = env.step(&Action::new([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, -1.0])?)?;
+//!     assert_eq!(outcome.observation.head.width, 120);
+//! }
+//! # Ok::<(), momart_sim::SimError>(())
+//! ```
+
+mod action;
+pub mod controllers;
+mod env;
+mod error;
+mod laser;
+mod mesh;
+mod observation;
+pub mod render;
+mod robot;
+mod scene;
+pub mod servo;
+mod sim_state;
+mod task;
+
+pub use action::{ACTION_DIM, ACTION_NAMES, Action};
+pub use env::{CONTROL_HZ, Env, EnvConfig, StepOutcome};
+pub use error::{SimError, SimResult};
+pub use laser::LaserConfig;
+pub use mesh::{Mesh, Visual};
+pub use observation::{Observation, ObservationSpec, Proprioception};
+pub use robot::{ARM_JOINTS, ActuatedJoint, MountFrame, ROBOT_GROUP, Robot, RobotDescription, SCENE_GROUP};
+pub use scene::{Scene, SceneBuilder, SceneObject};
+pub use sim_state::{ControllerState, SIM_STATE_VERSION, SimState};
+pub use task::{LiftBowl, TASKS, Task, TaskContext, TaskSetup, task_by_name};
+
+pub use controllers::{ArmConfig, BaseConfig, HeadConfig};
+pub use rapier3d;
+
+/// The project's `assets/` folder: `MOMART_ASSETS` if set, else the one in this source tree.
+pub fn assets_dir() -> std::path::PathBuf {
+    std::env::var_os("MOMART_ASSETS")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets"))
+}
