@@ -147,6 +147,13 @@ impl Env {
         Ok(Episode { world, robot, scene: setup.scene, controllers, seed, step: 0, stages_reached })
     }
 
+    /// Validates a raw action (from a policy or the network) and applies it. A refused action
+    /// changes nothing.
+    pub fn step_slice(&mut self, raw: &[f32]) -> SimResult<StepOutcome> {
+        let action = Action::from_slice(raw)?;
+        self.step(&action)
+    }
+
     /// Applies one action for 50 ms of simulated time.
     pub fn step(&mut self, action: &Action) -> SimResult<StepOutcome> {
         let config = &self.config;
@@ -350,6 +357,12 @@ impl Env {
     /// The physics world (privileged state, for experts, tests and tools).
     pub fn world(&self) -> &PhysicsWorld {
         &self.episode.world
+    }
+
+    /// The physics world, mutable: for tools and tests that perturb the scene. Whatever is changed
+    /// becomes part of the state (and of the digest).
+    pub fn world_mut(&mut self) -> &mut PhysicsWorld {
+        &mut self.episode.world
     }
 
     /// The robot's handles.

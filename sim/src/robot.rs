@@ -130,6 +130,9 @@ impl Robot {
                 .density(0.0)
                 .friction(1.0)
                 .collision_groups(InteractionGroups::new(ROBOT_GROUP, Group::ALL, InteractionTestMode::And)),
+            // A robot holding still under servo control must not be put to sleep: it would stop
+            // responding to its motors.
+            rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
             ..Default::default()
         };
         let mesh_dir = desc.path.parent().unwrap_or(Path::new("."));
@@ -156,6 +159,14 @@ impl Robot {
                 .ok_or_else(|| SimError::MissingRobotPart { kind: "link", name: link.to_owned() })
         };
         let base = body_of("base_link")?;
+        // The base slides on its footprint; its velocity comes from the base controller, so
+        // floor friction must not brake it.
+        for &c in world.bodies[base].colliders() {
+            if let Some(collider) = world.colliders.get_mut(c) {
+                collider.set_friction(0.0);
+                collider.set_friction_combine_rule(CoefficientCombineRule::Min);
+            }
+        }
         let multibody_joints = &world.multibody_joints;
         let mb_index = multibody_joints
             .rigid_body_link(base)

@@ -7,7 +7,7 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use momart_sim::rapier3d::prelude::*;
 use momart_sim::render::{CameraIntrinsics, RgbdFrame};
-use momart_sim::{Action, Env, EnvConfig, ObservationSpec, TASKS};
+use momart_sim::{Action, Env, EnvConfig, ObservationSpec, TASKS, exercise_action};
 
 #[derive(Parser)]
 #[command(name = "momart-sim", version, about = "The momart simulator: snapshots and benchmarks")]
@@ -42,6 +42,19 @@ enum Command {
         #[arg(long, default_value_t = 1000)]
         steps: u32,
     },
+    /// Replay the fixed exercise and print the state digest: compares simulators across runs,
+    /// processes and machines.
+    Digest {
+        /// Task to run.
+        #[arg(long, default_value = "lift-bowl")]
+        task: String,
+        /// Episode seed.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Steps of the exercise to replay.
+        #[arg(long, default_value_t = 1000)]
+        steps: u32,
+    },
     /// List the tasks.
     Tasks,
 }
@@ -53,6 +66,16 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Snapshot { task, seed, steps, out } => snapshot(&task, seed, steps, &out),
         Command::Bench { task, steps } => bench(&task, steps),
+        Command::Digest { task, seed, steps } => {
+            let mut config = EnvConfig::new(&task);
+            config.observe = ObservationSpec::PROPRIO_ONLY;
+            let mut env = Env::new(config, seed)?;
+            for i in 0..steps {
+                env.step(&exercise_action(i))?;
+            }
+            println!("{}", env.digest());
+            Ok(())
+        }
         Command::Tasks => {
             TASKS.iter().for_each(|t| println!("{t}"));
             Ok(())
@@ -119,17 +142,6 @@ fn save_depth(frame: &RgbdFrame, path: &Path) -> anyhow::Result<()> {
 }
 
 fn bench(task: &str, steps: u32) -> anyhow::Result<()> {
-    // A drive-and-reach pattern, so that the base, the arm IK and the contacts all work.
-    let action = |i: u32| {
-        let phase = (i / 40) % 4;
-        let (v, dz) = match phase {
-            0 => (0.3, 0.05),
-            1 => (0.0, -0.05),
-            2 => (-0.3, 0.05),
-            _ => (0.0, -0.05),
-        };
-        Action::new([v, 0.1, 0.02, 0.0, dz, 0.0, 0.0, 0.0, -1.0, -1.0])
-    };
     for (label, observe) in
         [("no observations", ObservationSpec::PROPRIO_ONLY), ("all observations", ObservationSpec::ALL)]
     {
@@ -138,7 +150,7 @@ fn bench(task: &str, steps: u32) -> anyhow::Result<()> {
         let mut env = Env::new(config, 0)?;
         let start = Instant::now();
         for i in 0..steps {
-            env.step(&action(i)?)?;
+            env.step(&exercise_action(i))?;
         }
         let secs = start.elapsed().as_secs_f64();
         println!("{label:>18}: {:8.1} env steps/s ({steps} steps, {:.2} s)", steps as f64 / secs, secs);

@@ -69,7 +69,7 @@ impl ArmController {
     /// A controller holding the default pose.
     pub fn new(config: &ArmConfig) -> Self {
         Self {
-            servos: config.default_pose.map(|q| JointServo::new(q, config.reset_gain)),
+            servos: config.default_pose.map(|q| JointServo::holding(q, config.reset_gain)),
             target: None,
             resetting: false,
         }
@@ -105,7 +105,7 @@ impl ArmController {
         if reset {
             self.target = None;
             for (servo, q) in self.servos.iter_mut().zip(config.default_pose) {
-                *servo = JointServo::new(q, config.reset_gain);
+                servo.retarget(q, config.reset_gain);
             }
             return;
         }
@@ -133,15 +133,16 @@ impl ArmController {
         let target_world = world.bodies[robot.base].position() * Pose::from_parts(position, orientation);
         let solution = solve_ik(robot, world, &target_world);
         for (servo, q) in self.servos.iter_mut().zip(solution) {
-            *servo = JointServo::new(q, config.ik_gain);
+            servo.retarget(q, config.ik_gain);
         }
     }
 
     /// Sets the joint motors for one physics substep.
-    pub fn apply(&self, robot: &Robot, world: &mut PhysicsWorld) {
+    pub fn apply(&mut self, robot: &Robot, world: &mut PhysicsWorld) {
+        let dt = world.integration_parameters.dt;
         let multibody = robot_multibody_mut(&mut world.multibody_joints, robot);
-        for (servo, joint) in self.servos.iter().zip(robot.ik_joints()) {
-            servo.apply(multibody, joint);
+        for (servo, joint) in self.servos.iter_mut().zip(robot.ik_joints()) {
+            servo.apply(multibody, joint, dt);
         }
     }
 }

@@ -81,10 +81,8 @@ impl BaseController {
         let pose = *body.position();
         let heading = pose.rotation * Vector::X;
         let forward = Vector::new(heading.x, heading.y, 0.0).normalize_or_zero();
-        // The free root's linear velocity is that of the centre of mass: drive the base origin.
-        let lever = body.center_of_mass() - pose.translation;
-        let omega = Vector::new(0.0, 0.0, self.velocity[1]);
-        let linear = forward * self.velocity[0] + omega.cross(lever);
+        // The free root joint's linear velocity is that of the base frame's origin.
+        let linear = forward * self.velocity[0];
         let multibody = robot_multibody_mut(&mut world.multibody_joints, robot);
         let mut vel = multibody.generalized_velocity_mut();
         vel[0] = linear.x;

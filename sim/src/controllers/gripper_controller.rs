@@ -35,7 +35,7 @@ pub struct GripperController {
 
 impl Default for GripperController {
     fn default() -> Self {
-        Self { closed: false, fingers: [JointServo::new(OPEN, GAIN); 2], attached: None }
+        Self { closed: false, fingers: [JointServo::holding(OPEN, GAIN); 2], attached: None }
     }
 }
 
@@ -46,10 +46,9 @@ impl GripperController {
             return;
         }
         self.closed = close;
-        if close {
-            self.fingers = [JointServo::new(0.0, GAIN); 2];
-        } else {
-            self.fingers = [JointServo::new(OPEN, GAIN); 2];
+        let target = if close { 0.0 } else { OPEN };
+        self.fingers.iter_mut().for_each(|f| f.retarget(target, GAIN));
+        if !close {
             if let Some(held) = self.attached.take() {
                 world.impulse_joints.remove(held.joint, true);
                 world.bodies[held.object].wake_up(true);
@@ -91,15 +90,16 @@ impl GripperController {
         // Hold the fingers where they closed on the object instead of squeezing through it.
         let multibody = robot_multibody(world, robot);
         for (servo, joint) in self.fingers.iter_mut().zip(&robot.fingers) {
-            servo.target = joint_position(multibody, joint);
+            *servo = JointServo::holding(joint_position(multibody, joint), GAIN);
         }
     }
 
     /// Sets the finger motors for one physics substep.
-    pub fn apply(&self, robot: &Robot, world: &mut PhysicsWorld) {
+    pub fn apply(&mut self, robot: &Robot, world: &mut PhysicsWorld) {
+        let dt = world.integration_parameters.dt;
         let multibody = robot_multibody_mut(&mut world.multibody_joints, robot);
-        for (servo, joint) in self.fingers.iter().zip(&robot.fingers) {
-            servo.apply(multibody, joint);
+        for (servo, joint) in self.fingers.iter_mut().zip(&robot.fingers) {
+            servo.apply(multibody, joint, dt);
         }
     }
 

@@ -3,7 +3,7 @@
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::joint_access::{JointServo, joint_position, robot_multibody, robot_multibody_mut};
+use super::joint_access::{JointServo, robot_multibody_mut};
 use crate::render::CameraIntrinsics;
 use crate::robot::Robot;
 
@@ -38,7 +38,7 @@ pub struct HeadController {
 impl HeadController {
     /// Looking ahead and down at the default tilt.
     pub fn new(config: &HeadConfig) -> Self {
-        Self { pan: JointServo::new(0.0, config.gain), tilt: JointServo::new(config.default_tilt, config.gain) }
+        Self { pan: JointServo::holding(0.0, config.gain), tilt: JointServo::holding(config.default_tilt, config.gain) }
     }
 
     /// Once per 20 Hz step: moves the tilt target when the end effector leaves the central band
@@ -51,9 +51,7 @@ impl HeadController {
         world: &PhysicsWorld,
         intrinsics: &CameraIntrinsics,
     ) {
-        let multibody = robot_multibody(world, robot);
-        let tilt = joint_position(multibody, &robot.head_tilt);
-        if (tilt - self.tilt.target).abs() > 0.05 {
+        if (self.tilt.setpoint - self.tilt.target).abs() > 0.05 {
             return;
         }
         let camera = robot.head_camera.world_pose(&world.bodies);
@@ -73,9 +71,10 @@ impl HeadController {
     }
 
     /// Sets the head motors for one physics substep.
-    pub fn apply(&self, robot: &Robot, world: &mut PhysicsWorld) {
+    pub fn apply(&mut self, robot: &Robot, world: &mut PhysicsWorld) {
+        let dt = world.integration_parameters.dt;
         let multibody = robot_multibody_mut(&mut world.multibody_joints, robot);
-        self.pan.apply(multibody, &robot.head_pan);
-        self.tilt.apply(multibody, &robot.head_tilt);
+        self.pan.apply(multibody, &robot.head_pan, dt);
+        self.tilt.apply(multibody, &robot.head_tilt, dt);
     }
 }

@@ -34,36 +34,50 @@ pub fn joint_velocity(multibody: &Multibody, joint: &ActuatedJoint) -> f32 {
     multibody.generalized_velocity()[joint.dof]
 }
 
-/// A position servo on one joint: every physics substep the motor is given the velocity
-/// `gain * (target - q)`, clipped to the joint's velocity limit, with the joint's effort limit as
-/// its maximum force. This is the iGibson controller's `2 * (q_target - q)` law, run at physics
-/// rate so that tracking is smooth.
+/// A position servo on one joint. Every physics substep a setpoint moves toward the target at
+/// `gain * (target - setpoint)`, clipped to the joint's velocity limit (the iGibson controller's
+/// `2 * (q_target - q)` law, as a trajectory), and the joint motor tracks that setpoint and its
+/// velocity as a stiff, critically damped spring, within the joint's effort limit.
+///
+/// A pure velocity motor would act as a damper and let the arm sag under gravity; tracking a
+/// moving setpoint holds the arm where it is sent, and still yields to contacts within the
+/// effort limit.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct JointServo {
-    /// Position target.
+    /// Where the joint is being sent.
     pub target: f32,
-    /// Proportional gain (1/s).
+    /// The trajectory point the motor tracks now.
+    pub setpoint: f32,
+    /// Proportional gain of the trajectory (1/s).
     pub gain: f32,
 }
 
-/// How strongly a motor enforces its velocity: large enough to hold the arm against gravity
-/// within the effort limit, small enough to stay stable at the physics rate.
-const MOTOR_VELOCITY_FACTOR: f32 = 200.0;
+/// Motor stiffness (acceleration-based, 1/s^2): a 100 rad/s spring, holding within millimetres
+/// against gravity.
+const MOTOR_STIFFNESS: f32 = 1.0e4;
+/// Critical damping for [`MOTOR_STIFFNESS`].
+const MOTOR_DAMPING: f32 = 200.0;
 
 impl JointServo {
-    /// A servo holding `target`.
-    pub fn new(target: f32, gain: f32) -> Self {
-        Self { target, gain }
+    /// A servo holding the joint at `q`.
+    pub fn holding(q: f32, gain: f32) -> Self {
+        Self { target: q, setpoint: q, gain }
     }
 
-    /// Sets the joint's motor for the next physics substep.
-    pub fn apply(&self, multibody: &mut Multibody, joint: &ActuatedJoint) {
-        let q = joint_position(multibody, joint);
-        let velocity = (self.gain * (self.target - q)).clamp(-joint.max_velocity, joint.max_velocity);
+    /// Sends the joint to a new target, continuing from the current setpoint.
+    pub fn retarget(&mut self, target: f32, gain: f32) {
+        self.target = target;
+        self.gain = gain;
+    }
+
+    /// Advances the setpoint by `dt` and sets the joint's motor for the next physics substep.
+    pub fn apply(&mut self, multibody: &mut Multibody, joint: &ActuatedJoint, dt: f32) {
+        let velocity = (self.gain * (self.target - self.setpoint)).clamp(-joint.max_velocity, joint.max_velocity);
+        self.setpoint += velocity * dt;
         if let Some(link) = multibody.link_mut(joint.link_id) {
             link.joint
                 .data
-                .set_motor_velocity(joint.axis, velocity, MOTOR_VELOCITY_FACTOR)
+                .set_motor(joint.axis, self.setpoint, velocity, MOTOR_STIFFNESS, MOTOR_DAMPING)
                 .set_motor_max_force(joint.axis, joint.effort);
         }
     }
