@@ -135,14 +135,16 @@ impl Env {
         world.integration_parameters.dt = 1.0 / (CONTROL_HZ * config.substeps.max(1) as f32);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let setup = task.build(&mut world, &mut rng);
-        let robot = Robot::spawn(description, &mut world, setup.robot_pose)?;
+        let robot = Robot::spawn(description, &mut world)?;
         let controllers = ControllerState {
             base: BaseController::default(),
             arm: ArmController::new(&config.arm),
             head: HeadController::new(&config.head),
             gripper: GripperController::default(),
         };
-        set_initial_joints(&mut world, &robot, &config.arm.default_pose, config.head.default_tilt);
+        set_initial_joints(&mut world, &robot, &setup.robot_pose, &config.arm.default_pose, config.head.default_tilt);
+        // Fill the broad phase so that sensor queries see the scene before the first step.
+        world.detect_collisions(&(), &());
         let stages_reached = vec![false; task.stages().len()];
         Ok(Episode { world, robot, scene: setup.scene, controllers, seed, step: 0, stages_reached })
     }
@@ -386,8 +388,8 @@ impl Env {
     }
 }
 
-/// Puts the torso, arm and head at their default positions before the first step.
-fn set_initial_joints(world: &mut PhysicsWorld, robot: &Robot, arm_pose: &[f32; 8], head_tilt: f32) {
+/// Puts the base at its starting pose and the torso, arm and head at their defaults.
+fn set_initial_joints(world: &mut PhysicsWorld, robot: &Robot, base: &Pose, arm_pose: &[f32; 8], head_tilt: f32) {
     let multibodies = &mut world.multibody_joints;
     let multibody = crate::controllers::robot_multibody_mut(multibodies, robot);
     let mut displacement = vec![0.0; multibody.ndofs()];
@@ -395,10 +397,14 @@ fn set_initial_joints(world: &mut PhysicsWorld, robot: &Robot, arm_pose: &[f32; 
         displacement[joint.dof] = *q;
     }
     displacement[robot.head_tilt.dof] = head_tilt;
+    let heading = base.rotation * Vector::X;
+    displacement[robot.planar[0].dof] = base.translation.x;
+    displacement[robot.planar[1].dof] = base.translation.y;
+    displacement[robot.planar[2].dof] = heading.y.atan2(heading.x);
     for finger in &robot.fingers {
         displacement[finger.dof] = 0.05;
     }
     multibody.apply_displacements(&displacement);
-    multibody.forward_kinematics(&world.bodies, true);
+    multibody.forward_kinematics(&world.bodies, false);
     multibody.update_rigid_bodies(&mut world.bodies, true);
 }

@@ -92,8 +92,10 @@ impl MountFrame {
 /// The robot as instantiated in one physics world.
 #[derive(Clone, Debug)]
 pub struct Robot {
-    /// The base body, root of the multibody.
+    /// The base body.
     pub base: RigidBodyHandle,
+    /// The planar base joints from the fixed `odom` frame: x, y (world axes) and yaw.
+    pub planar: [ActuatedJoint; 3],
     /// Torso lift (prismatic).
     pub torso: ActuatedJoint,
     /// Head pan and tilt.
@@ -123,8 +125,9 @@ pub struct Robot {
 }
 
 impl Robot {
-    /// Instantiates the description in `world` with the base at `base_pose`.
-    pub fn spawn(desc: &RobotDescription, world: &mut PhysicsWorld, base_pose: Pose) -> SimResult<Self> {
+    /// Instantiates the description in `world`, the base at the origin; [`crate::Env`] then moves
+    /// the planar base joints to the task's starting pose.
+    pub fn spawn(desc: &RobotDescription, world: &mut PhysicsWorld) -> SimResult<Self> {
         let options = UrdfLoaderOptions {
             collider_blueprint: ColliderBuilder::default()
                 .density(0.0)
@@ -133,11 +136,12 @@ impl Robot {
             // A robot holding still under servo control must not be put to sleep: it would stop
             // responding to its motors.
             rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
+            // The `odom` root is the world frame of the planar base chain.
+            make_roots_fixed: true,
             ..Default::default()
         };
         let mesh_dir = desc.path.parent().unwrap_or(Path::new("."));
-        let mut urdf_robot = UrdfRobot::from_robot(&desc.urdf, options, mesh_dir);
-        urdf_robot.append_transform(&base_pose);
+        let urdf_robot = UrdfRobot::from_robot(&desc.urdf, options, mesh_dir);
 
         let link_names: Vec<String> =
             urdf_robot.links.iter().map(|l| desc.urdf.links[l.urdf_link_index].name.clone()).collect();
@@ -159,18 +163,17 @@ impl Robot {
                 .ok_or_else(|| SimError::MissingRobotPart { kind: "link", name: link.to_owned() })
         };
         let base = body_of("base_link")?;
-        // The base slides on its footprint; its velocity comes from the base controller, so
-        // floor friction must not brake it.
-        for &c in world.bodies[base].colliders() {
-            if let Some(collider) = world.colliders.get_mut(c) {
-                collider.set_friction(0.0);
-                collider.set_friction_combine_rule(CoefficientCombineRule::Min);
+        // Settle the root type now (the `odom` root becomes fixed, dropping its 6 free DoFs), so
+        // that the DoF indices read below are final.
+        if let Some(link) = world.multibody_joints.rigid_body_link(base).copied() {
+            if let Some(mb) = world.multibody_joints.get_multibody_mut(link.multibody) {
+                mb.forward_kinematics(&world.bodies, true);
             }
         }
         let multibody_joints = &world.multibody_joints;
         let mb_index = multibody_joints
             .rigid_body_link(base)
-            .ok_or_else(|| SimError::MissingRobotPart { kind: "link", name: "base_link (multibody root)".into() })?
+            .ok_or_else(|| SimError::MissingRobotPart { kind: "link", name: "base_link (in the multibody)".into() })?
             .multibody;
         let multibody = multibody_joints
             .get_multibody(mb_index)
@@ -260,6 +263,7 @@ impl Robot {
 
         Ok(Self {
             base,
+            planar: [joint("base_x_joint")?, joint("base_y_joint")?, joint("base_yaw_joint")?],
             torso: joint("torso_lift_joint")?,
             head_pan: joint("head_pan_joint")?,
             head_tilt: joint("head_tilt_joint")?,

@@ -5,9 +5,10 @@
   masses are Fetch's. Geometry is primitive boxes and cylinders of about the real link sizes.
 
   Simplifications, each on purpose:
-  - The two drive wheels and the casters are visual only. The base is driven as a velocity-
-    controlled body that slides on a frictionless footprint cylinder (momart-sim `BaseController`),
-    which keeps the base colliding with the scene without wheel-contact tuning.
+  - The two drive wheels and the casters are visual only. The base moves on a planar chain from
+    the fixed `odom` frame (prismatic x, prismatic y, yaw), velocity-driven by momart-sim's
+    `BaseController` as a differential drive. It collides with the scene like any link, cannot tip,
+    and needs no wheel-contact tuning.
   - torso_fixed_link's mass (13.3 kg) is folded into base_link; its column is a base collider.
   - Frames without mass (cameras, laser, end effector tip) are massless fixed links: the loader
     folds them away and momart-sim reads their poses back from this file.
@@ -17,6 +18,34 @@
   <material name="shell_white"><color rgba="0.90 0.90 0.88 1"/></material>
   <material name="accent_blue"><color rgba="0.10 0.30 0.62 1"/></material>
   <material name="dark"><color rgba="0.16 0.16 0.18 1"/></material>
+
+  <link name="odom">
+    <inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+  </link>
+  <link name="base_x_link">
+    <inertial><mass value="0.1"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+  </link>
+  <link name="base_y_link">
+    <inertial><mass value="0.1"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+  </link>
+  <joint name="base_x_joint" type="prismatic">
+    <parent link="odom"/>
+    <child link="base_x_link"/>
+    <axis xyz="1 0 0"/>
+    <limit lower="-100" upper="100" effort="3000" velocity="1.5"/>
+  </joint>
+  <joint name="base_y_joint" type="prismatic">
+    <parent link="base_x_link"/>
+    <child link="base_y_link"/>
+    <axis xyz="0 1 0"/>
+    <limit lower="-100" upper="100" effort="3000" velocity="1.5"/>
+  </joint>
+  <joint name="base_yaw_joint" type="continuous">
+    <parent link="base_y_link"/>
+    <child link="base_link"/>
+    <axis xyz="0 0 1"/>
+    <limit effort="1500" velocity="4.5"/>
+  </joint>
 
   <link name="base_link">
     <inertial>

@@ -3,7 +3,10 @@
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::joint_access::robot_multibody_mut;
+use super::joint_access::{joint_position, robot_multibody_mut};
+
+/// How tightly the planar joints follow the commanded velocity (acceleration-based damping, 1/s).
+const BASE_MOTOR_FACTOR: f32 = 1000.0;
 use crate::robot::Robot;
 
 /// Base limits (`shared/reference/fetch-robot.md`).
@@ -43,8 +46,8 @@ impl Default for BaseConfig {
 /// speeds, clipped to the wheel limit (both scaled together so the path's curvature is kept),
 /// ramped within the acceleration limits, and applied as the base body's planar velocity.
 ///
-/// The base is a dynamic body: setting its velocity before each substep still lets contacts
-/// stop it at walls and furniture.
+/// The base rides on planar joints (x, y, yaw) whose velocity motors have the effort limits of
+/// the URDF: contacts stop it at walls and furniture, and it cannot tip over.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BaseController {
     /// The velocity being applied now, `(v, w)` in m/s and rad/s.
@@ -77,19 +80,16 @@ impl BaseController {
         self.velocity[0] = ramp(self.velocity[0], self.command[0], config.max_linear_accel * dt);
         self.velocity[1] = ramp(self.velocity[1], self.command[1], config.max_angular_accel * dt);
 
-        let body = &world.bodies[robot.base];
-        let pose = *body.position();
-        let heading = pose.rotation * Vector::X;
-        let forward = Vector::new(heading.x, heading.y, 0.0).normalize_or_zero();
-        // The free root joint's linear velocity is that of the base frame's origin.
-        let linear = forward * self.velocity[0];
         let multibody = robot_multibody_mut(&mut world.multibody_joints, robot);
-        let mut vel = multibody.generalized_velocity_mut();
-        vel[0] = linear.x;
-        vel[1] = linear.y;
-        // vel[2] (vertical) is left to gravity and the floor.
-        vel[3] = 0.0;
-        vel[4] = 0.0;
-        vel[5] = self.velocity[1];
+        let yaw = joint_position(multibody, &robot.planar[2]);
+        let [v, w] = self.velocity;
+        for (joint, velocity) in robot.planar.iter().zip([v * yaw.cos(), v * yaw.sin(), w]) {
+            if let Some(link) = multibody.link_mut(joint.link_id) {
+                link.joint
+                    .data
+                    .set_motor_velocity(joint.axis, velocity, BASE_MOTOR_FACTOR)
+                    .set_motor_max_force(joint.axis, joint.effort);
+            }
+        }
     }
 }

@@ -155,7 +155,9 @@ mod tests {
             let d = frame.depth_at(60, 45);
             assert!((d - distance).abs() < 0.01, "distance {distance}: depth {d}");
             assert!(frame.rgb_at(60, 45)[0] > 50, "the box is drawn red");
-            assert_eq!(frame.depth_at(0, 0), k.far, "a corner sees nothing");
+            if distance > 1.0 {
+                assert_eq!(frame.depth_at(0, 0), k.far, "a corner sees past the box");
+            }
         }
     }
 

@@ -1,0 +1,58 @@
+//! The laser and the cameras measure the scene at the right distances.
+mod common;
+
+use common::*;
+use momart_sim::rapier3d::prelude::*;
+use momart_sim::{Env, EnvConfig};
+
+/// Inner faces of the simple scene's room walls (a 6 m square room).
+const WALL: f32 = 3.0;
+
+#[test]
+fn the_laser_sees_the_walls_at_the_right_range() {
+    let mut config = EnvConfig::new("lift-bowl");
+    config.observe.cameras = false;
+    let mut env = Env::new(config, 21).unwrap();
+    let obs = env.observe();
+    let laser = env.config().laser;
+    assert_eq!(obs.scan.len(), 100);
+    let mount = env.robot().laser.world_pose(&env.world().bodies).translation;
+    let base = base_pose(&env);
+    // Ray 50 looks about straight ahead (east wall), ray 90 at +90 degrees (north wall).
+    for (ray, wall_axis) in [(50usize, 0usize), (90, 1)] {
+        let dir = base.rotation * Rotation::from_rotation_z(laser.bearing(ray)) * Vector::X;
+        let expected = (WALL - mount.to_array()[wall_axis]) / dir.to_array()[wall_axis];
+        let got = obs.scan[ray];
+        assert!((got - expected).abs() < 0.01, "ray {ray}: {got:.3} m, wall at {expected:.3} m");
+    }
+    assert!(obs.scan.iter().all(|r| *r > 0.05 && *r <= laser.range), "no ray sees the robot itself");
+}
+
+#[test]
+fn head_depth_matches_a_ray_cast_along_the_optical_axis() {
+    let mut env = Env::new(EnvConfig::new("lift-bowl"), 22).unwrap();
+    let obs = env.observe();
+    let camera = env.robot().head_camera.world_pose(&env.world().bodies);
+    let k = env.config().camera;
+    // The pixel whose centre is on the optical axis: width and height are even, so use the ray
+    // through the centre of pixel (60, 45) and compare along the axis.
+    let f = k.focal_px();
+    let (u, v) = (60.5 - 60.0, 45.5 - 45.0);
+    let dir_camera = Vector::new(1.0, -u / f, -v / f);
+    let dir = camera.rotation * dir_camera.normalize();
+    let filter = QueryFilter::default().groups(InteractionGroups::new(
+        Group::ALL,
+        momart_sim::SCENE_GROUP,
+        InteractionTestMode::And,
+    ));
+    let (_, toi) = env
+        .world()
+        .cast_ray(&Ray::new(camera.translation, dir), 50.0, true, filter)
+        .expect("the camera sees the scene");
+    let along_axis = toi * dir_camera.normalize().x;
+    let depth = obs.head.depth_at(60, 45);
+    assert!((depth - along_axis).abs() < 0.01, "depth {depth:.3} m, ray cast {along_axis:.3} m");
+    assert_eq!((obs.head.width, obs.head.height), (120, 90));
+    assert_eq!(obs.head.rgb.len(), 120 * 90 * 3);
+    assert_eq!(obs.wrist.depth.len(), 120 * 90);
+}
