@@ -143,8 +143,6 @@ impl Env {
             gripper: GripperController::default(),
         };
         set_initial_joints(&mut world, &robot, &setup.robot_pose, &config.arm.default_pose, config.head.default_tilt);
-        // Fill the broad phase so that sensor queries see the scene before the first step.
-        world.detect_collisions(&(), &());
         let stages_reached = vec![false; task.stages().len()];
         Ok(Episode { world, robot, scene: setup.scene, controllers, seed, step: 0, stages_reached })
     }
@@ -167,15 +165,7 @@ impl Env {
         let base_pose = *ep.world.bodies[ep.robot.base].position();
         let camera_in_base =
             base_pose.inverse_transform_point(ep.robot.head_camera.world_pose(&ep.world.bodies).translation);
-        c.arm.control_step(
-            &config.arm,
-            &ep.robot,
-            &ep.world,
-            action.reset(),
-            action.translation(),
-            action.rotation(),
-            camera_in_base,
-        );
+        c.arm.control_step(&config.arm, &ep.robot, &ep.world, action, camera_in_base);
         c.head.control_step(&config.head, &ep.robot, &ep.world, &config.camera);
         c.gripper.control_step(&mut ep.world, action.grasp());
 
@@ -337,7 +327,7 @@ impl Env {
         }
         for multibody in ep.world.multibody_joints.multibodies() {
             for link in multibody.links() {
-                floats(&link.joint().coords().as_slice().to_vec());
+                floats(link.joint().coords().as_slice());
             }
             floats(multibody.generalized_velocity().as_slice());
         }

@@ -36,12 +36,26 @@ impl LaserConfig {
     /// Casts the scan from `mount` (its horizontal plane); the robot's own colliders are not seen.
     pub fn scan(&self, world: &PhysicsWorld, mount: &MountFrame, base_pose: &Pose, out: &mut Vec<f32>) {
         let origin = mount.world_pose(&world.bodies).translation;
-        let query = world.query_pipeline_with_filter(QueryFilter::default().groups(scene_query_groups()));
         out.clear();
         out.extend((0..self.rays).map(|i| {
             let dir = base_pose.rotation * Rotation::from_rotation_z(self.bearing(i)) * Vector::X;
-            let ray = Ray::new(origin, dir);
-            query.cast_ray(&ray, self.range, true).map_or(self.range, |(_, toi)| toi)
+            cast_scene_ray(world, &Ray::new(origin, dir), self.range).unwrap_or(self.range)
         }));
     }
+}
+
+/// Distance along `ray` to the first scene collider (the robot's own are skipped), within
+/// `max_range`.
+///
+/// It tests every scene collider rather than asking rapier's broad phase, which is only filled
+/// by a physics step: the sensors must also work right after a reset. A scene has tens of
+/// colliders, so this costs microseconds.
+pub fn cast_scene_ray(world: &PhysicsWorld, ray: &Ray, max_range: f32) -> Option<f32> {
+    let groups = scene_query_groups();
+    world
+        .colliders
+        .iter()
+        .filter(|(_, c)| groups.test(c.collision_groups()))
+        .filter_map(|(_, c)| c.shape().cast_ray(c.position(), ray, max_range, true))
+        .min_by(f32::total_cmp)
 }

@@ -36,7 +36,7 @@ pub use action::{ACTION_DIM, ACTION_NAMES, Action};
 pub use env::{CONTROL_HZ, Env, EnvConfig, StepOutcome};
 pub use error::{SimError, SimResult};
 pub use exercise::exercise_action;
-pub use laser::LaserConfig;
+pub use laser::{LaserConfig, cast_scene_ray};
 pub use mesh::{Mesh, Visual};
 pub use observation::{Observation, ObservationSpec, Proprioception};
 pub use robot::{ARM_JOINTS, ActuatedJoint, MountFrame, ROBOT_GROUP, Robot, RobotDescription, SCENE_GROUP};

@@ -165,10 +165,10 @@ impl Robot {
         let base = body_of("base_link")?;
         // Settle the root type now (the `odom` root becomes fixed, dropping its 6 free DoFs), so
         // that the DoF indices read below are final.
-        if let Some(link) = world.multibody_joints.rigid_body_link(base).copied() {
-            if let Some(mb) = world.multibody_joints.get_multibody_mut(link.multibody) {
-                mb.forward_kinematics(&world.bodies, true);
-            }
+        if let Some(link) = world.multibody_joints.rigid_body_link(base).copied()
+            && let Some(mb) = world.multibody_joints.get_multibody_mut(link.multibody)
+        {
+            mb.forward_kinematics(&world.bodies, true);
         }
         let multibody_joints = &world.multibody_joints;
         let mb_index = multibody_joints

@@ -1,4 +1,5 @@
 //! The end effector follows the normalised deltas; reset returns the arm to its default pose.
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 mod common;
 
 use common::*;

@@ -1,4 +1,5 @@
 //! Bad input is refused with a clear error and changes nothing.
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 mod common;
 
 use common::*;

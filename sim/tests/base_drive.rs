@@ -1,4 +1,5 @@
 //! The base drives and turns as a differential drive with the robot's limits.
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 mod common;
 
 use common::*;

@@ -1,4 +1,5 @@
 //! The base and the arm cannot pass through furniture or walls.
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 mod common;
 
 use common::*;

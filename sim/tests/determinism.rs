@@ -1,4 +1,5 @@
 //! Bit-for-bit determinism: same seed and actions give the same digest, in one process, in
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 //! separate processes, and after a save and restore; a committed golden digest catches
 //! accidental changes to the simulation.
 mod common;

@@ -1,4 +1,5 @@
 //! Assisted grasp: close on the bowl's rim, lift it, carry it, open to drop it.
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 mod common;
 
 use common::*;

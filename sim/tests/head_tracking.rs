@@ -1,4 +1,5 @@
 //! The head tilts by itself to keep the end effector in the head camera's image.
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 mod common;
 
 use common::*;

@@ -1,4 +1,5 @@
 //! The laser and the cameras measure the scene at the right distances.
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 mod common;
 
 use common::*;
@@ -40,14 +41,7 @@ fn head_depth_matches_a_ray_cast_along_the_optical_axis() {
     let (u, v) = (60.5 - 60.0, 45.5 - 45.0);
     let dir_camera = Vector::new(1.0, -u / f, -v / f);
     let dir = camera.rotation * dir_camera.normalize();
-    let filter = QueryFilter::default().groups(InteractionGroups::new(
-        Group::ALL,
-        momart_sim::SCENE_GROUP,
-        InteractionTestMode::And,
-    ));
-    let (_, toi) = env
-        .world()
-        .cast_ray(&Ray::new(camera.translation, dir), 50.0, true, filter)
+    let toi = momart_sim::cast_scene_ray(env.world(), &Ray::new(camera.translation, dir), 50.0)
         .expect("the camera sees the scene");
     let along_axis = toi * dir_camera.normalize().x;
     let depth = obs.head.depth_at(60, 45);

@@ -5,6 +5,7 @@ use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::joint_access::{JointServo, joint_position, robot_multibody, robot_multibody_mut};
+use crate::action::Action;
 use crate::robot::Robot;
 
 /// Arm controller settings (`shared/reference/fetch-robot.md`, iGibson's controller).
@@ -96,11 +97,10 @@ impl ArmController {
         config: &ArmConfig,
         robot: &Robot,
         world: &PhysicsWorld,
-        reset: bool,
-        translation: [f32; 3],
-        rotation: [f32; 3],
+        action: &Action,
         head_camera_in_base: Vector,
     ) {
+        let (reset, translation, rotation) = (action.reset(), action.translation(), action.rotation());
         self.resetting = reset;
         if reset {
             self.target = None;

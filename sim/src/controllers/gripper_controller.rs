@@ -48,11 +48,9 @@ impl GripperController {
         self.closed = close;
         let target = if close { 0.0 } else { OPEN };
         self.fingers.iter_mut().for_each(|f| f.retarget(target, GAIN));
-        if !close {
-            if let Some(held) = self.attached.take() {
-                world.impulse_joints.remove(held.joint, true);
-                world.bodies[held.object].wake_up(true);
-            }
+        if !close && let Some(held) = self.attached.take() {
+            world.impulse_joints.remove(held.joint, true);
+            world.bodies[held.object].wake_up(true);
         }
     }
 
