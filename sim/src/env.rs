@@ -27,9 +27,10 @@ pub const CONTROL_HZ: f32 = 20.0;
 pub struct EnvConfig {
     /// Task name (see [`crate::TASKS`]).
     pub task: String,
-    /// Physics substeps per 20 Hz action. 6 gives a 120 Hz physics rate: the multibody arm,
-    /// its motors and the contacts with furniture are stable there, at half the cost of the
-    /// paper's 240 Hz (see ARCHITECTURE.md).
+    /// Physics substeps per 20 Hz action. 4 gives an 80 Hz physics rate: the reduced-coordinate
+    /// arm, its implicit motors and its contacts with furniture are stable there (every test
+    /// passes at 80 and 120 Hz), at a third of the cost of the paper's 240 Hz (see
+    /// ARCHITECTURE.md).
     pub substeps: u32,
     /// Which observations each step produces.
     pub observe: ObservationSpec,
@@ -52,7 +53,7 @@ impl EnvConfig {
     pub fn new(task: &str) -> Self {
         Self {
             task: task.to_owned(),
-            substeps: 6,
+            substeps: 4,
             observe: ObservationSpec::ALL,
             camera: CameraIntrinsics::fetch_head(120, 90),
             operator_view: CameraIntrinsics::fetch_head(640, 480),

@@ -172,7 +172,7 @@ fn clip_to_workspace(config: &ArmConfig, p: Vector, camera: Vector) -> Vector {
 /// limits after every iteration (rapier's solver does not know limits). Returns joint positions,
 /// torso first.
 fn solve_ik(robot: &Robot, world: &PhysicsWorld, target: &Pose) -> [f32; 8] {
-    const ITERATIONS: usize = 12;
+    const ITERATIONS: usize = 8;
     let multibody = robot_multibody(world, robot);
     let joints: Vec<_> = robot.ik_joints().collect();
     let movable: Vec<usize> = joints.iter().map(|j| j.link_id).collect();
