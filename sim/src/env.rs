@@ -212,8 +212,7 @@ impl Env {
             let head = ep.robot.head_camera.world_pose(&ep.world.bodies);
             let wrist = ep.robot.wrist_camera.world_pose(&ep.world.bodies);
             let camera = self.config.camera;
-            self.render_into(&camera, head, &mut obs.head);
-            self.render_into(&camera, wrist, &mut obs.wrist);
+            self.render_views(&mut [(camera, head, &mut obs.head), (camera, wrist, &mut obs.wrist)]);
         }
         if spec.laser {
             let ep = &self.episode;
@@ -246,16 +245,17 @@ impl Env {
     pub fn render_operator_view(&mut self, out: &mut RgbdFrame) {
         let pose = self.episode.robot.head_camera.world_pose(&self.episode.world.bodies);
         let k = self.config.operator_view;
-        self.render_into(&k, pose, out);
+        self.render_views(&mut [(k, pose, out)]);
     }
 
     /// Renders the scene and robot from any camera pose (link convention: x forward, z up).
     pub fn render_view(&mut self, intrinsics: &CameraIntrinsics, camera_pose: Pose, out: &mut RgbdFrame) {
-        self.render_into(intrinsics, camera_pose, out);
+        self.render_views(&mut [(*intrinsics, camera_pose, out)]);
     }
 
-    fn render_into(&mut self, k: &CameraIntrinsics, pose: Pose, out: &mut RgbdFrame) {
-        let ep = &self.episode;
+    /// Renders several views of the same instant, posing the meshes once for all of them.
+    fn render_views(&mut self, views: &mut [(CameraIntrinsics, Pose, &mut RgbdFrame)]) {
+        let Self { renderer, episode: ep, .. } = self;
         let items: Vec<DrawItem<'_>> = ep
             .robot
             .visuals
@@ -263,7 +263,9 @@ impl Env {
             .chain(&ep.scene.visuals)
             .map(|v| DrawItem { pose: ep.world.bodies[v.body].position() * v.local, mesh: &v.mesh, color: v.color })
             .collect();
-        self.renderer.render(k, pose, &items, out);
+        for (k, pose, out) in views.iter_mut() {
+            renderer.render(k, *pose, &items, out);
+        }
     }
 
     /// A full snapshot of the episode.
