@@ -11,13 +11,14 @@ use crate::controllers::{
     joint_position, robot_multibody,
 };
 use crate::error::{SimError, SimResult};
+use crate::kitchen::Layout;
 use crate::laser::LaserConfig;
 use crate::observation::{Observation, ObservationSpec, Proprioception};
 use crate::render::{CameraIntrinsics, DrawItem, Rasterizer, Renderer, RgbdFrame};
 use crate::robot::{Robot, RobotDescription};
 use crate::scene::Scene;
 use crate::sim_state::{ControllerState, SIM_STATE_VERSION, SimState};
-use crate::task::{Task, TaskContext, task_by_name};
+use crate::tasks::{Task, TaskContext, task_by_name};
 
 /// Control rate of the paper: one action every 50 ms.
 pub const CONTROL_HZ: f32 = 20.0;
@@ -27,6 +28,8 @@ pub const CONTROL_HZ: f32 = 20.0;
 pub struct EnvConfig {
     /// Task name (see [`crate::TASKS`]).
     pub task: String,
+    /// Kitchen layout.
+    pub layout: Layout,
     /// Physics substeps per 20 Hz action. 4 gives an 80 Hz physics rate: the reduced-coordinate
     /// arm, its implicit motors and its contacts with furniture are stable there (every test
     /// passes at 80 and 120 Hz), at a third of the cost of the paper's 240 Hz (see
@@ -53,6 +56,7 @@ impl EnvConfig {
     pub fn new(task: &str) -> Self {
         Self {
             task: task.to_owned(),
+            layout: Layout::Standard,
             substeps: 4,
             observe: ObservationSpec::ALL,
             camera: CameraIntrinsics::fetch_head(120, 90),
@@ -135,7 +139,7 @@ impl Env {
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = 1.0 / (CONTROL_HZ * config.substeps.max(1) as f32);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let setup = task.build(&mut world, &mut rng);
+        let setup = task.build(&mut world, config.layout, &mut rng);
         let robot = Robot::spawn(description, &mut world)?;
         let controllers = ControllerState {
             base: BaseController::default(),
@@ -181,14 +185,8 @@ impl Env {
         c.gripper.update_grasp(&ep.robot, &mut ep.world);
         ep.step += 1;
 
-        let ctx = TaskContext {
-            world: &ep.world,
-            scene: &ep.scene,
-            robot: &ep.robot,
-            held: c.gripper.attached.map(|a| a.object),
-        };
-        let flags = self.task.stage_flags(&ctx);
-        let success = self.task.is_success(&ctx);
+        let (flags, success) = self.evaluate();
+        let ep = &mut self.episode;
         let names = self.task.stages();
         let mut new_stages = Vec::new();
         for (i, (reached, now)) in ep.stages_reached.iter_mut().zip(flags).enumerate() {
@@ -201,6 +199,19 @@ impl Env {
         let step = ep.step;
         let done = success || step >= self.task.horizon();
         Ok(StepOutcome { observation: self.observe(), step, new_stages, stages_reached, success, done })
+    }
+
+    /// The task's judgement of the current state, not latched: which stages hold now, and whether
+    /// it is solved.
+    pub fn evaluate(&self) -> (Vec<bool>, bool) {
+        let ep = &self.episode;
+        let ctx = TaskContext {
+            world: &ep.world,
+            scene: &ep.scene,
+            robot: &ep.robot,
+            held: ep.controllers.gripper.attached.map(|a| a.object),
+        };
+        (self.task.stage_flags(&ctx), self.task.is_success(&ctx))
     }
 
     /// Observations of the current state, as configured.
@@ -274,6 +285,7 @@ impl Env {
         Ok(SimState {
             version: SIM_STATE_VERSION,
             task: self.config.task.clone(),
+            layout: self.config.layout,
             seed: ep.seed,
             step: ep.step,
             stages_reached: ep.stages_reached.clone(),
@@ -291,6 +303,12 @@ impl Env {
             return Err(SimError::InvalidState(format!(
                 "state of task `{}` given to an env of task `{}`",
                 state.task, self.config.task
+            )));
+        }
+        if state.layout != self.config.layout {
+            return Err(SimError::InvalidState(format!(
+                "state of the {} layout given to an env of the {} layout",
+                state.layout, self.config.layout
             )));
         }
         if state.stages_reached.len() != self.task.stages().len() {

@@ -50,6 +50,14 @@ pub enum SimError {
         /// The known task names.
         known: String,
     },
+    /// No kitchen layout has this name.
+    #[error("unknown layout `{name}`; the layouts are: {known}")]
+    UnknownLayout {
+        /// The name asked for.
+        name: String,
+        /// The known layout names.
+        known: String,
+    },
 }
 
 /// Result with [`SimError`].

@@ -4,9 +4,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::controllers::{ArmController, BaseController, GripperController, HeadController};
 use crate::error::{SimError, SimResult};
+use crate::kitchen::Layout;
 
 /// Version of the [`SimState`] encoding; bumped whenever it changes incompatibly.
-pub const SIM_STATE_VERSION: u32 = 1;
+pub const SIM_STATE_VERSION: u32 = 2;
 
 /// The controllers' state: everything besides physics that the next step depends on.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -29,6 +30,8 @@ pub struct SimState {
     pub version: u32,
     /// The task's name.
     pub task: String,
+    /// The kitchen layout.
+    pub layout: Layout,
     /// The seed the episode was reset with.
     pub seed: u64,
     /// Steps taken since the reset.

@@ -7,7 +7,7 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use momart_sim::rapier3d::prelude::*;
 use momart_sim::render::{CameraIntrinsics, RgbdFrame};
-use momart_sim::{Action, Env, EnvConfig, ObservationSpec, TASKS, exercise_action};
+use momart_sim::{Action, Env, EnvConfig, Layout, ObservationSpec, TASKS, exercise_action};
 
 #[derive(Parser)]
 #[command(name = "momart-sim", version, about = "The momart simulator: snapshots and benchmarks")]
@@ -23,6 +23,9 @@ enum Command {
         /// Task whose scene to show.
         #[arg(long, default_value = "lift-bowl")]
         task: String,
+        /// Kitchen layout: standard or shifted.
+        #[arg(long, default_value = "standard")]
+        layout: Layout,
         /// Episode seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -64,7 +67,7 @@ fn main() -> anyhow::Result<()> {
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .init();
     match Cli::parse().command {
-        Command::Snapshot { task, seed, steps, out } => snapshot(&task, seed, steps, &out),
+        Command::Snapshot { task, layout, seed, steps, out } => snapshot(&task, layout, seed, steps, &out),
         Command::Bench { task, steps } => bench(&task, steps),
         Command::Digest { task, seed, steps } => {
             let mut config = EnvConfig::new(&task);
@@ -83,9 +86,11 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
-fn snapshot(task: &str, seed: u64, steps: u32, out: &Path) -> anyhow::Result<()> {
+fn snapshot(task: &str, layout: Layout, seed: u64, steps: u32, out: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create the output folder {}", out.display()))?;
-    let mut env = Env::new(EnvConfig::new(task), seed)?;
+    let mut config = EnvConfig::new(task);
+    config.layout = layout;
+    let mut env = Env::new(config, seed)?;
     for _ in 0..steps {
         env.step(&Action::IDLE)?;
     }
@@ -98,6 +103,12 @@ fn snapshot(task: &str, seed: u64, steps: u32, out: &Path) -> anyhow::Result<()>
     let third_person = look_at(eye, look);
     let mut overview = RgbdFrame::default();
     env.render_view(&CameraIntrinsics::fetch_head(800, 600), third_person, &mut overview);
+    let mut room = RgbdFrame::default();
+    env.render_view(
+        &CameraIntrinsics::fetch_head(1024, 768),
+        look_at(Vector::new(-0.2, -3.4, 4.6), Vector::new(0.2, 0.4, 0.3)),
+        &mut room,
+    );
 
     let files = [
         ("head_rgb.png", &obs.head, false),
@@ -106,6 +117,7 @@ fn snapshot(task: &str, seed: u64, steps: u32, out: &Path) -> anyhow::Result<()>
         ("wrist_depth.png", &obs.wrist, true),
         ("operator_view.png", &operator, false),
         ("third_person.png", &overview, false),
+        ("room.png", &room, false),
     ];
     for (name, frame, depth) in files {
         let path = out.join(name);

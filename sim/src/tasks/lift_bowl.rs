@@ -1,63 +1,12 @@
-//! Tasks: what scene to build, where the robot starts, which stages count and when it is done.
-//!
-//! Every task is listed once, in [`TASKS`], and chosen by name everywhere (CLI, server, training).
+//! The warm-up task: a room with a table and a bowl on it.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
-use crate::error::{SimError, SimResult};
-use crate::robot::Robot;
-use crate::scene::{Scene, SceneBuilder};
-
-/// What a task sees when it judges progress: privileged simulator state.
-pub struct TaskContext<'a> {
-    /// The physics world.
-    pub world: &'a PhysicsWorld,
-    /// The task's scene.
-    pub scene: &'a Scene,
-    /// The robot.
-    pub robot: &'a Robot,
-    /// The body held by the gripper, if any.
-    pub held: Option<RigidBodyHandle>,
-}
-
-/// A scene plus the robot's starting base pose.
-pub struct TaskSetup {
-    /// What was built.
-    pub scene: Scene,
-    /// Where the robot base starts.
-    pub robot_pose: Pose,
-}
-
-/// A task of the simulator.
-pub trait Task: std::fmt::Debug + Send + Sync {
-    /// The name it is chosen by.
-    fn name(&self) -> &'static str;
-    /// Its stages, in the order they are normally reached.
-    fn stages(&self) -> &'static [&'static str];
-    /// Steps at 20 Hz before a rollout is cut off.
-    fn horizon(&self) -> u32 {
-        1500
-    }
-    /// Builds the scene in `world`, randomised by `rng`, and says where the robot starts.
-    fn build(&self, world: &mut PhysicsWorld, rng: &mut ChaCha8Rng) -> TaskSetup;
-    /// Which stages hold right now, one flag per entry of [`Task::stages`]. The Env latches them.
-    fn stage_flags(&self, ctx: &TaskContext<'_>) -> Vec<bool>;
-    /// Whether the task is solved right now.
-    fn is_success(&self, ctx: &TaskContext<'_>) -> bool;
-}
-
-/// Every task, by name.
-pub const TASKS: &[&str] = &[LiftBowl::NAME];
-
-/// The task with this name.
-pub fn task_by_name(name: &str) -> SimResult<Box<dyn Task>> {
-    match name {
-        LiftBowl::NAME => Ok(Box::new(LiftBowl)),
-        _ => Err(SimError::UnknownTask { name: name.to_owned(), known: TASKS.join(", ") }),
-    }
-}
+use super::{Task, TaskContext, TaskSetup};
+use crate::kitchen::Layout;
+use crate::scene::SceneBuilder;
 
 /// The simple scene of the simulator core: a room with a table and a bowl on it. The task is to
 /// pick the bowl up and lift it 10 cm above the table.
@@ -90,7 +39,7 @@ impl Task for LiftBowl {
         &["bowl grasped", "bowl lifted"]
     }
 
-    fn build(&self, world: &mut PhysicsWorld, rng: &mut ChaCha8Rng) -> TaskSetup {
+    fn build(&self, world: &mut PhysicsWorld, _layout: Layout, rng: &mut ChaCha8Rng) -> TaskSetup {
         let mut b = SceneBuilder::new(world);
         b.room(6.0, 6.0, 2.5);
         let [sx, sy, sz] = Self::TABLE_SIZE;

@@ -1,41 +1,25 @@
-//! The static and movable world around the robot, and a builder that creates it in a physics
-//! world together with what the cameras draw of it.
+//! Creates scene bodies, joints and named frames in a physics world, together with what the
+//! cameras draw of them.
 
 use std::sync::Arc;
 
 use rapier3d::prelude::*;
 
+use super::{Articulation, ArticulationKind, Handle, Landmark, Region, Scene, SceneObject};
 use crate::mesh::{Mesh, Visual};
 use crate::robot::SCENE_GROUP;
 
-/// A named thing in the scene: a piece of furniture, a wall, an object to manipulate.
-#[derive(Clone, Debug)]
-pub struct SceneObject {
-    /// Unique name, used by tasks and in recorded stage events.
-    pub name: String,
-    /// Its rigid body (fixed for furniture, dynamic for objects).
-    pub body: RigidBodyHandle,
+/// One coloured collider of a body: its pose in the body frame, shape and colour.
+pub type Part = (Pose, SharedShape, [f32; 3]);
+
+/// A box part of full size `size` centred at `centre` in the body frame.
+pub fn box_part(centre: Vector, size: Vector, color: [f32; 3]) -> Part {
+    (Pose::from_translation(centre), SharedShape::cuboid(size.x * 0.5, size.y * 0.5, size.z * 0.5), color)
 }
 
-/// Everything a task put in the world besides the robot.
-#[derive(Clone, Debug, Default)]
-pub struct Scene {
-    /// Named objects, in creation order.
-    pub objects: Vec<SceneObject>,
-    /// What the cameras draw.
-    pub visuals: Vec<Visual>,
-}
-
-impl Scene {
-    /// The body of a named object.
-    pub fn body(&self, name: &str) -> Option<RigidBodyHandle> {
-        self.objects.iter().find(|o| o.name == name).map(|o| o.body)
-    }
-
-    /// The name of the object owning `body`, if any.
-    pub fn name_of(&self, body: RigidBodyHandle) -> Option<&str> {
-        self.objects.iter().find(|o| o.body == body).map(|o| o.name.as_str())
-    }
+/// A box part spanning `min..max` in the body frame.
+pub fn span_part(min: Vector, max: Vector, color: [f32; 3]) -> Part {
+    box_part((min + max) * 0.5, max - min, color)
 }
 
 /// Adds bodies with colliders and matching visuals to a world.
@@ -70,7 +54,7 @@ impl<'w> SceneBuilder<'w> {
         &mut self,
         name: &str,
         body: RigidBodyBuilder,
-        parts: Vec<(Pose, SharedShape, [f32; 3])>,
+        parts: Vec<Part>,
         friction: f32,
         density: f32,
     ) -> RigidBodyHandle {
@@ -120,7 +104,14 @@ impl<'w> SceneBuilder<'w> {
     }
 
     /// A table: a top of `size` (x, y, thickness) whose upper surface is at `height`, on four legs.
-    pub fn table(&mut self, name: &str, centre_xy: [f32; 2], size: Vector, height: f32, color: [f32; 3]) {
+    pub fn table(
+        &mut self,
+        name: &str,
+        centre_xy: [f32; 2],
+        size: Vector,
+        height: f32,
+        color: [f32; 3],
+    ) -> RigidBodyHandle {
         let leg = 0.05;
         let mut parts = vec![(
             Pose::translation(0.0, 0.0, height - size.z * 0.5),
@@ -141,7 +132,7 @@ impl<'w> SceneBuilder<'w> {
             parts,
             0.8,
             0.0,
-        );
+        )
     }
 
     /// An open bowl (a flat bottom and a ring of wall segments) standing at `position`, the centre
@@ -177,6 +168,102 @@ impl<'w> SceneBuilder<'w> {
         }
         let body = RigidBodyBuilder::dynamic().translation(position);
         self.add(name, body, parts, 0.8, density)
+    }
+
+    /// A dynamic part jointed to the fixed `parent`, closed at `closed` (its pose in the parent
+    /// frame), moving along `axis` (parent frame) within `range`. `anchor` is a point of a hinge's
+    /// axis (parent frame).
+    ///
+    /// `resistance` is, for a slide, the Coulomb friction (N) that holds it still until pushed
+    /// harder; for a hinge, the angular damping (1/s) that keeps a door from slamming. (An angular
+    /// velocity motor with a force cap, the hinge's equivalent of the slide's friction, had no
+    /// measurable effect on this impulse joint in rapier 0.36.)
+    #[allow(clippy::too_many_arguments)] // One call describes one joint; a struct would only rename them.
+    pub fn articulated(
+        &mut self,
+        name: &str,
+        parent: RigidBodyHandle,
+        kind: ArticulationKind,
+        closed: Pose,
+        axis: Vector,
+        anchor: Vector,
+        range: [f32; 2],
+        resistance: f32,
+        parts: Vec<Part>,
+        density: f32,
+    ) -> RigidBodyHandle {
+        let parent_pose = *self.world.bodies[parent].position();
+        let mut body = RigidBodyBuilder::dynamic().pose(parent_pose * closed).can_sleep(false);
+        if kind == ArticulationKind::Revolute {
+            body = body.angular_damping(resistance);
+        }
+        let child = self.add(name, body, parts, 0.8, density);
+        let anchor2 = closed.inverse_transform_point(anchor);
+        let axis2 = closed.inverse_transform_vector(axis);
+        let joint: GenericJoint = match kind {
+            // A velocity motor with a force cap is Coulomb friction.
+            ArticulationKind::Prismatic => PrismaticJointBuilder::new(axis)
+                .local_axis2(axis2)
+                .local_anchor1(anchor)
+                .local_anchor2(anchor2)
+                .limits(range)
+                .motor_model(MotorModel::ForceBased)
+                .motor_velocity(0.0, 1.0e3)
+                .motor_max_force(resistance)
+                .contacts_enabled(false)
+                .build()
+                .into(),
+            ArticulationKind::Revolute => RevoluteJointBuilder::new(axis)
+                .local_anchor1(anchor)
+                .local_anchor2(anchor2)
+                .limits(range)
+                .contacts_enabled(false)
+                .build()
+                .into(),
+        };
+        let joint = self.world.impulse_joints.insert(parent, child, joint, true);
+        self.scene.articulations.push(Articulation {
+            name: name.to_owned(),
+            kind,
+            parent,
+            child,
+            joint,
+            axis,
+            anchor,
+            closed,
+            range,
+        });
+        child
+    }
+
+    /// Names a box region on `body`.
+    pub fn region(&mut self, name: &str, body: RigidBodyHandle, local: Pose, half_extents: Vector) {
+        self.scene.regions.push(Region { name: name.to_owned(), body, local, half_extents });
+    }
+
+    /// Names a handle's grasp frame on `body`.
+    pub fn handle(&mut self, name: &str, body: RigidBodyHandle, local: Pose) {
+        self.scene.handles.push(Handle { name: name.to_owned(), body, local });
+    }
+
+    /// Names a fixed frame.
+    pub fn landmark(&mut self, name: &str, pose: Pose) {
+        self.scene.landmarks.push(Landmark { name: name.to_owned(), pose });
+    }
+
+    /// The world being built.
+    pub fn world(&self) -> &PhysicsWorld {
+        self.world
+    }
+
+    /// The world being built, to place parts before the first step.
+    pub fn world_mut(&mut self) -> &mut PhysicsWorld {
+        self.world
+    }
+
+    /// What has been built so far.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
     }
 
     /// Finishes building.
