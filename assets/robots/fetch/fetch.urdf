@@ -347,12 +347,12 @@
       <inertia ixx="0.00002" ixy="0" ixz="0" iyy="0.00003" iyz="0" izz="0.00003"/>
     </inertial>
     <visual>
-      <origin xyz="0 0.006 0"/>
+      <origin xyz="0 -0.0094 0"/>
       <geometry><box size="0.06 0.012 0.03"/></geometry>
       <material name="dark"/>
     </visual>
     <collision>
-      <origin xyz="0 0.006 0"/>
+      <origin xyz="0 -0.0094 0"/>
       <geometry><box size="0.06 0.012 0.03"/></geometry>
     </collision>
   </link>
@@ -371,12 +371,12 @@
       <inertia ixx="0.00002" ixy="0" ixz="0" iyy="0.00003" iyz="0" izz="0.00003"/>
     </inertial>
     <visual>
-      <origin xyz="0 -0.006 0"/>
+      <origin xyz="0 0.0094 0"/>
       <geometry><box size="0.06 0.012 0.03"/></geometry>
       <material name="dark"/>
     </visual>
     <collision>
-      <origin xyz="0 -0.006 0"/>
+      <origin xyz="0 0.0094 0"/>
       <geometry><box size="0.06 0.012 0.03"/></geometry>
     </collision>
   </link>
