@@ -22,6 +22,7 @@ pub mod controllers;
 mod env;
 mod error;
 mod exercise;
+pub mod expert;
 pub mod kitchen;
 mod laser;
 mod mesh;

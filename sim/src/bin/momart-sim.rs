@@ -7,7 +7,8 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use momart_sim::rapier3d::prelude::*;
 use momart_sim::render::{CameraIntrinsics, RgbdFrame};
-use momart_sim::{Action, Env, EnvConfig, Layout, ObservationSpec, TASKS, exercise_action};
+use momart_sim::expert::{ExpertEpisode, ExpertMode, run_expert};
+use momart_sim::{Action, Env, EnvConfig, Layout, MOMART_TASKS, ObservationSpec, TASKS, exercise_action};
 
 #[derive(Parser)]
 #[command(name = "momart-sim", version, about = "The momart simulator: snapshots and benchmarks")]
@@ -60,6 +61,40 @@ enum Command {
     },
     /// List the tasks.
     Tasks,
+    /// Run the scripted experts and print, per task, success rate, episode lengths and wall time.
+    Experts {
+        /// Task to run, or `all` for the five MoMaRT tasks.
+        #[arg(long, default_value = "all")]
+        task: String,
+        /// Kitchen layout: standard or shifted.
+        #[arg(long, default_value = "standard")]
+        layout: Layout,
+        /// Seeds, as `A..B` (B excluded).
+        #[arg(long, default_value = "0..10", value_parser = parse_seeds)]
+        seeds: std::ops::Range<u64>,
+        /// Run the suboptimal demonstrator instead of the expert.
+        #[arg(long)]
+        suboptimal: bool,
+        /// Worker threads (default: one per core).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Print every episode.
+        #[arg(long)]
+        verbose: bool,
+        /// Write a third-person PNG of the first seed's episode every 10 steps to this folder.
+        #[arg(long)]
+        frames: Option<PathBuf>,
+    },
+}
+
+fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
+    let (a, b) = s.split_once("..").ok_or_else(|| format!("`{s}` is not a range like 0..50"))?;
+    let a: u64 = a.trim().parse().map_err(|e| format!("bad start `{a}`: {e}"))?;
+    let b: u64 = b.trim().parse().map_err(|e| format!("bad end `{b}`: {e}"))?;
+    if b <= a {
+        return Err(format!("the range {a}..{b} is empty"));
+    }
+    Ok(a..b)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -82,6 +117,16 @@ fn main() -> anyhow::Result<()> {
         Command::Tasks => {
             TASKS.iter().for_each(|t| println!("{t}"));
             Ok(())
+        }
+        Command::Experts { task, layout, seeds, suboptimal, frames: Some(dir), .. } => {
+            let mode = if suboptimal { ExpertMode::Suboptimal } else { ExpertMode::Expert };
+            expert_frames(&task, layout, seeds.start, mode, &dir)
+        }
+        Command::Experts { task, layout, seeds, suboptimal, jobs, verbose, frames: None } => {
+            let tasks: Vec<&str> = if task == "all" { MOMART_TASKS.to_vec() } else { vec![task.as_str()] };
+            let mode = if suboptimal { ExpertMode::Suboptimal } else { ExpertMode::Expert };
+            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            experts(&tasks, layout, seeds, mode, jobs, verbose)
         }
     }
 }
@@ -182,4 +227,103 @@ fn bench(task: &str, steps: u32) -> anyhow::Result<()> {
         println!("{label:>18}: {:8.3} ms per render", start.elapsed().as_secs_f64() * 1000.0 / n as f64);
     }
     Ok(())
+}
+
+fn experts(
+    tasks: &[&str],
+    layout: Layout,
+    seeds: std::ops::Range<u64>,
+    mode: ExpertMode,
+    jobs: usize,
+    verbose: bool,
+) -> anyhow::Result<()> {
+    println!("{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}, {layout} layout, seeds {seeds:?})", "task", "success", "mean len", "max len", "wall s");
+    for task in tasks {
+        let start = Instant::now();
+        let next = std::sync::atomic::AtomicU64::new(seeds.start);
+        let results = std::sync::Mutex::new(Vec::<(u64, ExpertEpisode)>::new());
+        std::thread::scope(|scope| -> anyhow::Result<()> {
+            let workers: Vec<_> = (0..jobs.max(1))
+                .map(|_| {
+                    scope.spawn(|| -> anyhow::Result<()> {
+                        loop {
+                            let seed = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            if seed >= seeds.end {
+                                return Ok(());
+                            }
+                            let mut config = EnvConfig::new(task);
+                            config.layout = layout;
+                            config.observe = ObservationSpec::PROPRIO_ONLY;
+                            let mut env = Env::new(config, seed)?;
+                            let episode = run_expert(&mut env, mode, seed)?;
+                            if verbose {
+                                println!(
+                                    "  {task} seed {seed}: {} in {} steps, stages {:?}{}",
+                                    if episode.success { "success" } else { "FAILURE" },
+                                    episode.steps,
+                                    episode.stages,
+                                    episode.failure.as_deref().map(|f| format!(" ({f})")).unwrap_or_default()
+                                );
+                            }
+                            results.lock().map_err(|_| anyhow::anyhow!("a worker panicked"))?.push((seed, episode));
+                        }
+                    })
+                })
+                .collect();
+            for w in workers {
+                w.join().map_err(|_| anyhow::anyhow!("a worker panicked"))??;
+            }
+            Ok(())
+        })?;
+        let results = results.into_inner().map_err(|_| anyhow::anyhow!("a worker panicked"))?;
+        let n = results.len().max(1) as f64;
+        let successes = results.iter().filter(|(_, e)| e.success).count();
+        let lengths: Vec<u32> = results.iter().map(|(_, e)| e.steps).collect();
+        let mean = lengths.iter().map(|&l| l as f64).sum::<f64>() / n;
+        let max = lengths.iter().copied().max().unwrap_or(0);
+        println!(
+            "{task:<30} {:>7.1}% {mean:>9.1} {max:>9} {:>8.1}",
+            100.0 * successes as f64 / n,
+            start.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+/// Runs one expert episode and writes a third-person view every 10 steps: for seeing what an
+/// expert does wrong.
+fn expert_frames(task: &str, layout: Layout, seed: u64, mode: ExpertMode, dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut config = EnvConfig::new(task);
+    config.layout = layout;
+    config.observe = ObservationSpec::PROPRIO_ONLY;
+    let mut env = Env::new(config, seed)?;
+    let mut expert = momart_sim::expert::Expert::new(&env, mode, seed)?;
+    let mut frame = RgbdFrame::default();
+    loop {
+        let outcome = env.step(&expert.act(&env))?;
+        if !outcome.new_stages.is_empty() {
+            println!("step {}: {:?}", outcome.step, outcome.new_stages);
+        }
+        if outcome.step % 10 == 0 || outcome.done || expert.failure().is_some() {
+            let pose = *env.world().bodies[env.robot().base].position();
+            let hand = env.world().bodies[env.robot().gripper].translation();
+            let eye = if std::env::var_os("MOMART_CLOSEUP").is_some() {
+                hand + pose.rotation * Vector::new(0.1, -0.45, 0.15)
+            } else {
+                pose.transform_point(Vector::new(-0.9, -1.6, 1.9))
+            };
+            env.render_view(&CameraIntrinsics::fetch_head(480, 360), look_at(eye, hand), &mut frame);
+            let (i, n) = expert.progress();
+            save_rgb(&frame, &dir.join(format!("{:04}_plan{i:02}of{n}.png", outcome.step)))?;
+        }
+        if let Some(why) = expert.failure() {
+            println!("step {}: gave up: {why}", env.step_count());
+            return Ok(());
+        }
+        if outcome.done || expert.is_finished() {
+            println!("step {}: success {}", outcome.step, outcome.success);
+            return Ok(());
+        }
+    }
 }

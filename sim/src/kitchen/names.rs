@@ -1,6 +1,8 @@
 //! Names of the kitchen's objects, articulations, regions, handles and landmarks: what tasks,
 //! experts and recorded stage events refer to them by.
 
+/// The room's floor (see [`crate::SceneBuilder::room`]).
+pub const FLOOR: &str = "floor";
 /// The table.
 pub const TABLE: &str = "table";
 /// The region just above the table top.

@@ -10,6 +10,7 @@ mod table_setup;
 mod unload_dishwasher;
 
 pub use lift_bowl::LiftBowl;
+pub use placement::{BOWL, TRASH};
 pub use table_cleanup::{CleanupDestination, TableCleanup};
 pub use table_setup::{SetupSource, TableSetup};
 pub use unload_dishwasher::UnloadDishwasher;

@@ -12,8 +12,8 @@ use crate::scene::SceneBuilder;
 
 /// Bowl outer radius and wall height (m).
 pub const BOWL: [f32; 2] = [0.075, 0.05];
-/// Size of the piece of trash (m).
-pub const TRASH: [f32; 3] = [0.035, 0.035, 0.025];
+/// Radius of the piece of trash, a ball of crumpled paper (m).
+pub const TRASH: f32 = 0.02;
 const BOWL_COLOR: [f32; 3] = [0.85, 0.15, 0.12];
 const TRASH_COLOR: [f32; 3] = [0.95, 0.85, 0.1];
 
@@ -54,12 +54,11 @@ pub fn bowl(b: &mut SceneBuilder<'_>, pose: Pose) {
 
 /// Adds a small piece of trash lying in the bowl standing at `bowl_pose`.
 pub fn trash_in_bowl(b: &mut SceneBuilder<'_>, bowl_pose: Pose, rng: &mut ChaCha8Rng) {
-    let [x, y, z] = TRASH;
-    let offset = Vector::new(rng.random_range(-0.02..0.02), rng.random_range(-0.02..0.02), 0.01 + z * 0.5 + 0.001);
-    let pose = bowl_pose * Pose::from_parts(offset, Rotation::from_rotation_z(rng.random_range(-PI..PI)));
-    let body = RigidBodyBuilder::dynamic().pose(pose);
-    let shape = SharedShape::cuboid(x * 0.5, y * 0.5, z * 0.5);
-    b.add(names::TRASH, body, vec![(Pose::IDENTITY, shape, TRASH_COLOR)], 0.6, 400.0);
+    let offset = Vector::new(rng.random_range(-0.02..0.02), rng.random_range(-0.02..0.02), 0.01 + TRASH + 0.001);
+    let pose = bowl_pose * Pose::from_translation(offset);
+    // Rolling resistance through angular damping: paper does not roll like a marble.
+    let body = RigidBodyBuilder::dynamic().pose(pose).angular_damping(2.0);
+    b.add(names::TRASH, body, vec![(Pose::IDENTITY, SharedShape::ball(TRASH), TRASH_COLOR)], 0.6, 150.0);
 }
 
 /// A random bowl pose on the floor of the named region of a drawer or tray: in the half nearest

@@ -1,0 +1,98 @@
+//! Where the hand goes: gripper orientations, grasps on the bowl's rim and on handles, and the
+//! floor poses the base works from.
+
+use rapier3d::glamx::Mat3;
+use rapier3d::prelude::*;
+
+use super::navigation::Pose2;
+use crate::env::Env;
+use crate::kitchen::names;
+use crate::tasks::BOWL;
+
+/// The gripper pointing down, its fingers opening along the horizontal `d`.
+pub fn pointing_down(d: Vector) -> Rotation {
+    Rotation::from_mat3(&Mat3::from_cols(Vector::NEG_Z, d, Vector::NEG_Z.cross(d)))
+}
+
+/// The gripper pointing along the horizontal `d`, its fingers opening vertically.
+pub fn pointing_level(d: Vector) -> Rotation {
+    Rotation::from_mat3(&Mat3::from_cols(d, Vector::Z, d.cross(Vector::Z)))
+}
+
+/// The floor pose `standoff` metres in front of a landmark and `lateral` along it, facing it.
+pub fn in_front_of(landmark: &Pose, standoff: f32, lateral: f32) -> Pose2 {
+    let out = landmark.rotation * Vector::X;
+    let side = landmark.rotation * Vector::Y;
+    let p = landmark.translation + out * standoff + side * lateral;
+    [p.x, p.y, (-out.y).atan2(-out.x)]
+}
+
+/// Where a named landmark is.
+pub fn landmark(env: &Env, name: &str) -> Option<Pose> {
+    env.scene().landmark(name).map(|l| l.pose)
+}
+
+/// A named object's pose.
+pub fn object(env: &Env, name: &str) -> Option<Pose> {
+    env.scene().body(name).map(|b| *env.world().bodies[b].position())
+}
+
+/// The bowl's offset along a landmark's y axis: how far to the side to stand to face it.
+pub fn lateral_of_bowl(env: &Env, landmark_name: &str) -> Option<f32> {
+    let l = landmark(env, landmark_name)?;
+    let bowl = object(env, names::BOWL)?;
+    Some((bowl.translation - l.translation).dot(l.rotation * Vector::Y))
+}
+
+/// The grasp on the bowl's rim nearest the robot, `above` metres higher (0 for the grasp
+/// itself): the gripper points down with its fingers across the wall.
+pub fn bowl_rim(env: &Env, above: f32, miss: f32) -> Option<Pose> {
+    let bowl = object(env, names::BOWL)?;
+    let base = env.world().bodies[env.robot().base].translation();
+    let to_robot = Vector::new(base.x - bowl.translation.x, base.y - bowl.translation.y, 0.0).normalize_or_zero();
+    let [radius, height] = BOWL;
+    let up = bowl.rotation * Vector::Z;
+    let rim_top = bowl.translation + up * (0.01 + height);
+    let side = Vector::Z.cross(to_robot);
+    let p = rim_top + to_robot * (radius - 0.004) + Vector::Z * (above - 0.004) + side * miss;
+    Some(Pose::from_parts(p, pointing_down(to_robot)))
+}
+
+/// The grasp on a named handle, `out` metres in front of it (0 for the grasp itself).
+pub fn handle(env: &Env, name: &str, out: f32) -> Option<Pose> {
+    let h = env.scene().handle(name)?.world_pose(env.world());
+    let outward = h.rotation * Vector::X;
+    let d = Vector::new(-outward.x, -outward.y, 0.0).normalize_or_zero();
+    Some(Pose::from_parts(h.translation + outward * out, pointing_level(d)))
+}
+
+/// The hand pose that puts the held bowl's floor centre at `bowl_floor`, keeping the grasp.
+pub fn hand_for_bowl_at(env: &Env, bowl_floor: Vector) -> Option<Pose> {
+    let bowl = object(env, names::BOWL)?;
+    let hand = *env.world().bodies[env.robot().gripper].position();
+    let hand_in_bowl = bowl.inverse() * hand;
+    // Upright, turned as little as possible from how it is held now.
+    let level = Rotation::from_rotation_arc(bowl.rotation * Vector::Z, Vector::Z) * bowl.rotation;
+    Some(Pose::from_parts(bowl_floor, level) * hand_in_bowl)
+}
+
+/// A point on the floor of a named region: `along` from its centre in the region's x (toward the
+/// front of a drawer or tray) and `side` in its y.
+pub fn region_floor(env: &Env, region: &str, along: f32, side: f32) -> Option<Vector> {
+    let r = env.scene().region(region)?;
+    Some(r.world_pose(env.world()).transform_point(Vector::new(along, side, -r.half_extents.z + 0.011)))
+}
+
+/// The hand moved by `offset` in the world, same orientation.
+pub fn hand_moved(env: &Env, offset: Vector) -> Option<Pose> {
+    let hand = *env.world().bodies[env.robot().gripper].position();
+    Some(Pose::from_parts(hand.translation + offset, hand.rotation))
+}
+
+/// A hand pose given in the base frame, as a world pose.
+pub fn hand_in_base(env: &Env, position: Vector, rotation: Option<Rotation>) -> Option<Pose> {
+    let base = *env.world().bodies[env.robot().base].position();
+    let hand = *env.world().bodies[env.robot().gripper].position();
+    let world = base.transform_point(position);
+    Some(Pose::from_parts(world, rotation.map(|r| base.rotation * r).unwrap_or(hand.rotation)))
+}

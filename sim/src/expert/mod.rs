@@ -1,0 +1,185 @@
+//! Scripted experts: one per task, acting only through the 10-D action exactly as an operator or
+//! a policy would. They read the privileged simulator state to plan (where the bowl is, which
+//! drawer holds it, where the handles are), but nothing is moved except by the robot.
+//!
+//! A plan is a list of [`Skill`]s (navigate, approach, move the hand, grip, pull, check) built at
+//! reset; the suboptimal mode perturbs it the way the paper's new operators did: noisy, slower
+//! commands, hesitations, detours, missed grasps that are retried, a drawer opened twice.
+
+mod grasps;
+mod navigation;
+mod plans;
+mod skill;
+
+pub use navigation::OccupancyGrid;
+pub use skill::Skill;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::action::Action;
+use crate::env::Env;
+use crate::error::{SimError, SimResult};
+use plans::{Plan, Quirks, plan_for};
+use skill::{Executor, Progress, SkillState};
+
+/// Which demonstrator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExpertMode {
+    /// The expert operator: direct and steady.
+    Expert,
+    /// A new operator: noisy, hesitant, sometimes wrong, usually successful in the end.
+    Suboptimal,
+}
+
+/// A scripted demonstrator for one episode.
+pub struct Expert {
+    plan: Plan,
+    index: usize,
+    state: SkillState,
+    executor: Executor,
+    retries: Vec<u32>,
+    noise: Option<ChaCha8Rng>,
+    failure: Option<String>,
+}
+
+impl Expert {
+    /// The expert for the env's task, planned from its state now (call right after a reset).
+    /// `seed` drives the suboptimal mode's quirks.
+    pub fn new(env: &Env, mode: ExpertMode, seed: u64) -> SimResult<Self> {
+        let (quirks, noise, pace) = match mode {
+            ExpertMode::Expert => (Quirks::none(), None, 1.0),
+            ExpertMode::Suboptimal => {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f_50b0_u64);
+                let noise = ChaCha8Rng::seed_from_u64(rng.random());
+                let pace = rng.random_range(0.55..0.8);
+                (Quirks::suboptimal(rng), Some(noise), pace)
+            }
+        };
+        let plan = plan_for(env, quirks).ok_or_else(|| SimError::UnknownTask {
+            name: format!("{} (no scripted expert)", env.task().name()),
+            known: crate::MOMART_TASKS.join(", "),
+        })?;
+        let retries = vec![0; plan.skills.len()];
+        Ok(Self {
+            plan,
+            index: 0,
+            state: SkillState::default(),
+            executor: Executor { grasp: false, pace },
+            retries,
+            noise,
+            failure: None,
+        })
+    }
+
+    /// The next action.
+    pub fn act(&mut self, env: &Env) -> Action {
+        let mut raw = self.next(env);
+        if let Some(rng) = &mut self.noise {
+            // Shaky hands: noise on the base and arm commands.
+            for v in &mut raw[..8] {
+                *v += rng.random_range(-0.08..0.08);
+            }
+        }
+        Action::new(raw).unwrap_or(Action::IDLE)
+    }
+
+    fn next(&mut self, env: &Env) -> [f32; 10] {
+        let idle = crate::servo::action_array([0.0; 2], [0.0; 3], [0.0; 3], self.executor.grasp, false);
+        for _ in 0..16 {
+            if self.failure.is_some() || self.index >= self.plan.skills.len() {
+                return idle;
+            }
+            let skill = &self.plan.skills[self.index];
+            let progress = match skill {
+                Skill::Check { condition, what, retry_from, retries } => {
+                    if condition(env) {
+                        Progress::Done
+                    } else if self.retries[self.index] < *retries {
+                        self.retries[self.index] += 1;
+                        Progress::Jump(*retry_from)
+                    } else {
+                        Progress::Failed(format!("{what} failed {} times", retries + 1))
+                    }
+                }
+                _ => self.executor.step(skill, &mut self.state, env),
+            };
+            match progress {
+                Progress::Act(action) => return action,
+                Progress::Done => {
+                    let hand = env.world().bodies[env.robot().gripper].translation();
+                    tracing::debug!(step = env.step_count(), skill = self.index, took = self.state.steps, ?hand, "skill done");
+                    self.advance(self.index + 1)
+                }
+                Progress::Jump(to) => self.advance(to),
+                Progress::Failed(why) => {
+                    tracing::debug!(step = env.step_count(), skill = self.index, "expert gave up: {why}");
+                    self.failure = Some(format!("step {} of the plan: {why}", self.index));
+                }
+            }
+        }
+        idle
+    }
+
+    fn advance(&mut self, to: usize) {
+        self.index = to;
+        self.state = SkillState::default();
+    }
+
+    /// Whether the plan has run to its end.
+    pub fn is_finished(&self) -> bool {
+        self.index >= self.plan.skills.len()
+    }
+
+    /// Why the expert gave up, if it did.
+    pub fn failure(&self) -> Option<&str> {
+        self.failure.as_deref()
+    }
+
+    /// Which step of its plan it is on, and how many there are.
+    pub fn progress(&self) -> (usize, usize) {
+        (self.index, self.plan.skills.len())
+    }
+}
+
+/// How one expert episode went.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExpertEpisode {
+    /// Whether the task was solved.
+    pub success: bool,
+    /// Steps taken.
+    pub steps: u32,
+    /// Stages reached, in order.
+    pub stages: Vec<&'static str>,
+    /// Why the expert gave up, if it did.
+    pub failure: Option<String>,
+}
+
+/// Runs an expert on a freshly reset env until success, the horizon, or the expert giving up.
+pub fn run_expert(env: &mut Env, mode: ExpertMode, seed: u64) -> SimResult<ExpertEpisode> {
+    let mut expert = Expert::new(env, mode, seed)?;
+    let horizon = env.task().horizon();
+    let mut stages = Vec::new();
+    loop {
+        let action = expert.act(env);
+        let outcome = env.step(&action)?;
+        stages.extend(outcome.new_stages.iter().copied());
+        if outcome.success || outcome.step >= horizon || expert.failure().is_some() || expert.is_finished() {
+            // A finished plan gets a few more steps for things to settle (a dropped bowl to land).
+            let mut success = outcome.success;
+            let mut steps = outcome.step;
+            if !success && expert.is_finished() {
+                for _ in 0..20 {
+                    let o = env.step(&expert.act(env))?;
+                    stages.extend(o.new_stages.iter().copied());
+                    steps = o.step;
+                    if o.success || o.step >= horizon {
+                        success = o.success;
+                        break;
+                    }
+                }
+            }
+            return Ok(ExpertEpisode { success, steps, stages, failure: expert.failure().map(str::to_owned) });
+        }
+    }
+}

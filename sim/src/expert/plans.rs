@@ -1,0 +1,375 @@
+//! The plans of the scripted experts, one per task, built from [`Skill`]s.
+//!
+//! Distances below are from the front of a piece of furniture to the base centre ("standoff"),
+//! chosen so that the handles, the bowl and the drop points are inside the arm's workspace box.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::*;
+
+use super::grasps::{self, in_front_of};
+use super::skill::{GoalFn, PoseFn, Skill};
+use crate::env::Env;
+use crate::kitchen::{self, names};
+use crate::tasks::{TableCleanup, TableSetup, UnloadDishwasher};
+
+/// Where the base waits before driving straight up to a piece of furniture.
+const STAGING: f32 = 1.0;
+/// Working at the table.
+const AT_TABLE: f32 = 0.38;
+/// Working at the trash can.
+const AT_TRASH_CAN: f32 = 0.45;
+/// Working at the sink.
+const AT_SINK: f32 = 0.4;
+/// Opening the dishwasher door and tray, and the dresser's drawers.
+const AT_HANDLES: f32 = 0.55;
+/// Reaching into the pulled-out tray.
+const AT_TRAY: f32 = 0.66;
+/// Reaching into a pulled-out drawer.
+const AT_DRAWER: f32 = 0.62;
+/// How far a drawer or the tray is pulled (m, of their 0.36 and 0.38 travel).
+const PULL: f32 = 0.33;
+/// The door is let go at this angle and drops open by itself.
+const DOOR_RELEASE: f32 = 0.5;
+
+/// How the plan is perturbed for the suboptimal expert.
+pub struct Quirks {
+    rng: Option<ChaCha8Rng>,
+}
+
+impl Quirks {
+    /// No quirks: the expert.
+    pub fn none() -> Self {
+        Self { rng: None }
+    }
+
+    /// The suboptimal operator's quirks, drawn from `rng`.
+    pub fn suboptimal(rng: ChaCha8Rng) -> Self {
+        Self { rng: Some(rng) }
+    }
+
+    fn chance(&mut self, p: f64) -> bool {
+        self.rng.as_mut().is_some_and(|r| r.random_bool(p))
+    }
+
+    fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        self.rng.as_mut().map_or(0.0, |r| r.random_range(lo..hi))
+    }
+}
+
+/// A plan under construction.
+pub struct Plan {
+    /// The skills.
+    pub skills: Vec<Skill>,
+    quirks: Quirks,
+}
+
+impl Plan {
+    fn push(&mut self, skill: Skill) -> usize {
+        self.skills.push(skill);
+        self.skills.len() - 1
+    }
+
+    fn hesitate(&mut self) {
+        if self.quirks.chance(0.35) {
+            let steps = self.quirks.range(8.0, 30.0) as u32;
+            self.push(Skill::Wait { steps });
+        }
+    }
+
+    fn hand(&mut self, target: PoseFn, tolerance: f32, speed: f32) {
+        self.push(Skill::Hand { target, tolerance, speed });
+    }
+
+    /// Navigates to the staging pose in front of a landmark, then drives straight up to it.
+    fn go_to(&mut self, landmark: &'static str, standoff: f32, lateral: fn(&Env) -> f32) {
+        self.hesitate();
+        let via = self.quirks.chance(0.4).then(|| [self.quirks.range(-1.8, 1.8), self.quirks.range(0.5, 1.3)]);
+        let goal = move |standoff: f32| -> GoalFn {
+            Box::new(move |env: &Env| Some(in_front_of(&grasps::landmark(env, landmark)?, standoff, lateral(env))))
+        };
+        self.push(Skill::Navigate { goal: goal(STAGING), via });
+        self.push(Skill::Approach { goal: goal(standoff), speed: 0.4 });
+    }
+
+    /// Drives straight by `distance` (negative: backward), the arm held.
+    fn drive(&mut self, distance: f32, speed: f32) {
+        self.push(Skill::Approach {
+            goal: Box::new(move |env: &Env| {
+                let [x, y, yaw] = super::navigation::base_pose2(env);
+                Some([x + distance * yaw.cos(), y + distance * yaw.sin(), yaw])
+            }),
+            speed,
+        });
+    }
+
+    /// Moves the open hand above the bowl's rim and down onto it, `miss` metres to the side.
+    fn reach_rim(&mut self, miss: f32) {
+        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.12, miss)), 0.02, 0.15);
+        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.0, miss)), 0.01, 0.08);
+    }
+
+    /// Grasps the bowl by its rim and lifts it to the carrying pose, retrying a missed grasp.
+    fn pick_bowl(&mut self) {
+        self.hesitate();
+        if self.quirks.chance(0.3) {
+            // The suboptimal operator misses the first grasp now and then: closes beside the rim.
+            self.reach_rim(0.07);
+            self.push(Skill::Grip { close: true, steps: 24 });
+            self.push(Skill::Grip { close: false, steps: 8 });
+        }
+        let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
+        self.reach_rim(0.0);
+        self.push(Skill::Grip { close: true, steps: 24 });
+        self.push(Skill::Check {
+            condition: Box::new(|env| holds(env, names::BOWL)),
+            what: "grasping the bowl",
+            retry_from,
+            retries: 2,
+        });
+        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.12)), 0.03, 0.12);
+        self.hand(Box::new(|env| grasps::hand_in_base(env, Vector::new(0.42, 0.0, 1.12), None)), 0.04, 0.15);
+    }
+
+    /// Puts the held bowl down with its floor at `at`, lets go and tucks the arm.
+    fn place_bowl(&mut self, at: fn(&Env) -> Option<Vector>) {
+        self.hesitate();
+        self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.12)), 0.03, 0.15);
+        self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.012)), 0.012, 0.06);
+        self.push(Skill::Grip { close: false, steps: 10 });
+        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.15)), 0.03, 0.12);
+        self.push(Skill::Tuck);
+    }
+
+    /// Grasps a handle and retries a missed grasp.
+    fn grasp_handle(&mut self, handle: &'static str, part: &'static str) {
+        let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.1)), 0.02, 0.15);
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.0)), 0.01, 0.08);
+        self.push(Skill::Grip { close: true, steps: 24 });
+        self.push(Skill::Check {
+            condition: Box::new(move |env| holds(env, part)),
+            what: "grasping a handle",
+            retry_from,
+            retries: 2,
+        });
+    }
+
+    /// Lets go of a handle and backs the hand out.
+    fn release_handle(&mut self) {
+        self.push(Skill::Grip { close: false, steps: 8 });
+        self.hand(
+            Box::new(|env| {
+                let hand = *env.world().bodies[env.robot().gripper].position();
+                grasps::hand_moved(env, hand.rotation * Vector::NEG_X * 0.1)
+            }),
+            0.03,
+            0.12,
+        );
+        self.push(Skill::Tuck);
+    }
+
+    /// Pulls a drawer or the tray out by `PULL`, standing at its handle.
+    fn pull_out(&mut self, part: &'static str) {
+        self.hesitate();
+        let handle = handle_name(part);
+        self.grasp_handle(handle, part);
+        self.drive(-PULL, 0.15);
+        self.release_handle();
+        if self.quirks.chance(0.25) {
+            // The suboptimal operator pushes it back in and opens it again.
+            self.grasp_handle(handle, part);
+            self.drive(PULL, 0.15);
+            self.drive(-PULL, 0.15);
+            self.release_handle();
+        }
+    }
+
+    /// Pushes a pulled-out drawer back in.
+    fn push_in(&mut self, part: &'static str) {
+        self.grasp_handle(handle_name(part), part);
+        self.drive(PULL, 0.15);
+        self.release_handle();
+    }
+
+    /// Opens the dishwasher door, standing at its handle: pulls it past its tipping point along
+    /// its arc, lets go, lifts the hand clear and waits for it to drop open.
+    fn open_door(&mut self) {
+        self.hesitate();
+        self.grasp_handle(handle_name(names::DISHWASHER_DOOR), names::DISHWASHER_DOOR);
+        self.push(Skill::Articulate { part: names::DISHWASHER_DOOR, to: DOOR_RELEASE });
+        self.push(Skill::Grip { close: false, steps: 6 });
+        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.35)), 0.04, 0.2);
+        self.push(Skill::WaitUntil {
+            condition: Box::new(|env| {
+                env.scene().articulation(names::DISHWASHER_DOOR).is_some_and(|a| a.open_fraction(env.world()) > 0.97)
+            }),
+            steps: 80,
+        });
+        self.push(Skill::Tuck);
+    }
+
+    /// Holds the bowl over the trash can, tips it until the trash falls out, and rights it.
+    fn empty_trash(&mut self) {
+        self.hesitate();
+        self.hand(
+            Box::new(|env| {
+                let can = grasps::object(env, names::TRASH_CAN)?.translation;
+                let base = env.world().bodies[env.robot().base].translation();
+                let toward = Vector::new(base.x - can.x, base.y - can.y, 0.0).normalize_or_zero();
+                let floor = can + toward * 0.03 + Vector::Z * (kitchen::TRASH_CAN[1] + 0.18);
+                grasps::hand_for_bowl_at(env, floor)
+            }),
+            0.03,
+            0.15,
+        );
+        // Roll about the base's forward axis, the line from the hand through the bowl's centre: the
+        // mouth turns sideways and the trash drops out right over the can.
+        for angle in [0.8, 0.8, 0.8] {
+            self.hand(
+                Box::new(move |env| {
+                    let base = *env.world().bodies[env.robot().base].position();
+                    let hand = *env.world().bodies[env.robot().gripper].position();
+                    let tip = Rotation::from_axis_angle(base.rotation * Vector::X, angle);
+                    Some(Pose::from_parts(hand.translation, tip * hand.rotation))
+                }),
+                0.05,
+                0.25,
+            );
+        }
+        // The bowl is righted by whatever moves it next.
+        self.push(Skill::WaitUntil {
+            condition: Box::new(|env| {
+                env.scene().region(names::TRASH_CAN_INSIDE).is_some_and(|r| {
+                    env.scene().body(names::TRASH).is_some_and(|t| r.contains(env.world(), env.world().bodies[t].translation()))
+                })
+            }),
+            steps: 40,
+        });
+    }
+}
+
+fn handle_name(part: &'static str) -> &'static str {
+    match part {
+        names::DISHWASHER_DOOR => "dishwasher_door_handle",
+        names::DISHWASHER_TRAY => "dishwasher_tray_handle",
+        names::DRAWER_TOP => "dresser_drawer_top_handle",
+        names::DRAWER_MIDDLE => "dresser_drawer_middle_handle",
+        _ => "dresser_drawer_bottom_handle",
+    }
+}
+
+fn holds(env: &Env, name: &str) -> bool {
+    env.controllers().gripper.attached.map(|a| a.object) == env.scene().body(name)
+}
+
+fn centred(_: &Env) -> f32 {
+    0.0
+}
+
+fn bowl_from_table(env: &Env) -> f32 {
+    grasps::lateral_of_bowl(env, names::TABLE).unwrap_or(0.0)
+}
+
+fn bowl_from_dishwasher(env: &Env) -> f32 {
+    grasps::lateral_of_bowl(env, names::DISHWASHER).unwrap_or(0.0)
+}
+
+fn bowl_from_dresser(env: &Env) -> f32 {
+    grasps::lateral_of_bowl(env, names::DRESSER).unwrap_or(0.0)
+}
+
+/// The spot on the table where the setup tasks put the bowl: in front of the robot, 0.2 m in from
+/// the edge.
+fn table_spot(env: &Env) -> Option<Vector> {
+    let edge = grasps::landmark(env, names::TABLE)?;
+    let base = env.world().bodies[env.robot().base].translation();
+    let along = (base - edge.translation).dot(edge.rotation * Vector::Y);
+    let p = edge.translation + edge.rotation * Vector::new(-0.2, along, 0.0);
+    Some(Vector::new(p.x, p.y, kitchen::TABLE_HEIGHT + 0.001))
+}
+
+fn tray_spot(env: &Env) -> Option<Vector> {
+    grasps::region_floor(env, &names::inside_of(names::DISHWASHER_TRAY), 0.1, 0.0)
+}
+
+fn top_drawer_spot(env: &Env) -> Option<Vector> {
+    grasps::region_floor(env, &names::inside_of(names::DRAWER_TOP), 0.06, 0.0)
+}
+
+fn sink_drop(env: &Env) -> Option<Vector> {
+    let basin = env.scene().region(names::SINK_BASIN)?.world_pose(env.world());
+    Some(basin.translation + Vector::Z * 0.2)
+}
+
+/// Opens the dishwasher and pulls out its tray, starting anywhere.
+fn open_dishwasher(plan: &mut Plan) {
+    plan.go_to(names::DISHWASHER, AT_HANDLES, centred);
+    plan.open_door();
+    plan.pull_out(names::DISHWASHER_TRAY);
+}
+
+/// The plan for the env's task, from its state at reset.
+pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
+    let mut plan = Plan { skills: Vec::new(), quirks };
+    plan.push(Skill::Tuck);
+    match env.task().name() {
+        TableCleanup::TO_SINK | TableCleanup::TO_DISHWASHER => {
+            let to_dishwasher = env.task().name() == TableCleanup::TO_DISHWASHER;
+            if to_dishwasher {
+                // One hand: open the dishwasher before fetching the bowl.
+                open_dishwasher(&mut plan);
+            }
+            plan.go_to(names::TABLE, AT_TABLE, bowl_from_table);
+            plan.pick_bowl();
+            plan.go_to(names::TRASH_CAN, AT_TRASH_CAN, centred);
+            plan.empty_trash();
+            if to_dishwasher {
+                plan.go_to(names::DISHWASHER, AT_TRAY + 0.04, centred);
+                plan.place_bowl(tray_spot);
+            } else {
+                plan.go_to(names::SINK, AT_SINK, centred);
+                plan.hand(Box::new(|env| grasps::hand_for_bowl_at(env, sink_drop(env)?)), 0.03, 0.15);
+                plan.push(Skill::Grip { close: false, steps: 20 });
+                plan.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.1)), 0.03, 0.12);
+                plan.push(Skill::Tuck);
+            }
+        }
+        TableSetup::FROM_DISHWASHER => {
+            open_dishwasher(&mut plan);
+            plan.go_to(names::DISHWASHER, AT_TRAY, bowl_from_dishwasher);
+            plan.pick_bowl();
+            plan.drive(-0.35, 0.25);
+            plan.go_to(names::TABLE, AT_TABLE, centred);
+            plan.place_bowl(table_spot);
+        }
+        TableSetup::FROM_DRESSER => {
+            plan.go_to(names::DRESSER, AT_HANDLES, centred);
+            let bowl = grasps::object(env, names::BOWL)?.translation;
+            for (drawer, _) in kitchen::DRAWERS {
+                let holds_bowl = env.scene().region(&names::inside_of(drawer))?.contains(env.world(), bowl);
+                plan.pull_out(drawer);
+                if holds_bowl {
+                    plan.go_to(names::DRESSER, AT_DRAWER, bowl_from_dresser);
+                    plan.pick_bowl();
+                    plan.drive(-0.35, 0.25);
+                    break;
+                }
+                plan.push_in(drawer);
+            }
+            plan.go_to(names::TABLE, AT_TABLE, centred);
+            plan.place_bowl(table_spot);
+        }
+        UnloadDishwasher::NAME => {
+            plan.go_to(names::DRESSER, AT_HANDLES, centred);
+            plan.pull_out(names::DRAWER_TOP);
+            plan.go_to(names::DISHWASHER, AT_TRAY, bowl_from_dishwasher);
+            plan.pick_bowl();
+            plan.drive(-0.35, 0.25);
+            plan.go_to(names::DRESSER, AT_DRAWER, centred);
+            plan.place_bowl(top_drawer_spot);
+        }
+        _ => return None,
+    }
+    Some(plan)
+}
