@@ -66,13 +66,19 @@ pub fn handle(env: &Env, name: &str, out: f32) -> Option<Pose> {
     Some(Pose::from_parts(h.translation + outward * out, pointing_level(d)))
 }
 
-/// The hand pose that puts the held bowl's floor centre at `bowl_floor`, keeping the grasp.
+/// The hand pose that puts the held bowl upright with its floor centre at `bowl_floor`, keeping
+/// the grasp, and turned about the vertical so that the hand is on the robot's side of it.
 pub fn hand_for_bowl_at(env: &Env, bowl_floor: Vector) -> Option<Pose> {
     let bowl = object(env, names::BOWL)?;
     let hand = *env.world().bodies[env.robot().gripper].position();
     let hand_in_bowl = bowl.inverse() * hand;
-    // Upright, turned as little as possible from how it is held now.
-    let level = Rotation::from_rotation_arc(bowl.rotation * Vector::Z, Vector::Z) * bowl.rotation;
+    let upright = Rotation::from_rotation_arc(bowl.rotation * Vector::Z, Vector::Z) * bowl.rotation;
+    let offset = upright * hand_in_bowl.translation;
+    let base = env.world().bodies[env.robot().base].translation();
+    let to_robot = Vector::new(base.x - bowl_floor.x, base.y - bowl_floor.y, 0.0);
+    let flat = Vector::new(offset.x, offset.y, 0.0);
+    let turn = flat.cross(to_robot).z.atan2(flat.dot(to_robot));
+    let level = Rotation::from_rotation_z(turn) * upright;
     Some(Pose::from_parts(bowl_floor, level) * hand_in_bowl)
 }
 
@@ -87,12 +93,4 @@ pub fn region_floor(env: &Env, region: &str, along: f32, side: f32) -> Option<Ve
 pub fn hand_moved(env: &Env, offset: Vector) -> Option<Pose> {
     let hand = *env.world().bodies[env.robot().gripper].position();
     Some(Pose::from_parts(hand.translation + offset, hand.rotation))
-}
-
-/// A hand pose given in the base frame, as a world pose.
-pub fn hand_in_base(env: &Env, position: Vector, rotation: Option<Rotation>) -> Option<Pose> {
-    let base = *env.world().bodies[env.robot().base].position();
-    let hand = *env.world().bodies[env.robot().gripper].position();
-    let world = base.transform_point(position);
-    Some(Pose::from_parts(world, rotation.map(|r| base.rotation * r).unwrap_or(hand.rotation)))
 }

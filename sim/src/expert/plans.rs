@@ -20,7 +20,7 @@ const AT_TABLE: f32 = 0.38;
 /// Working at the trash can.
 const AT_TRASH_CAN: f32 = 0.45;
 /// Working at the sink.
-const AT_SINK: f32 = 0.4;
+const AT_SINK: f32 = 0.34;
 /// Opening the dishwasher door and tray, and the dresser's drawers.
 const AT_HANDLES: f32 = 0.55;
 /// Reaching into the pulled-out tray.
@@ -78,7 +78,19 @@ impl Plan {
     }
 
     fn hand(&mut self, target: PoseFn, tolerance: f32, speed: f32) {
-        self.push(Skill::Hand { target, tolerance, speed });
+        self.push(Skill::Hand { target, tolerance, speed, patience: 160, required: true });
+    }
+
+    /// Lifts the held bowl, upright, to where it is carried: above every counter, close in.
+    fn carry(&mut self) {
+        self.hand(
+            Box::new(|env| {
+                let base = *env.world().bodies[env.robot().base].position();
+                grasps::hand_for_bowl_at(env, base.transform_point(Vector::new(0.5, 0.0, 1.05)))
+            }),
+            0.04,
+            0.2,
+        );
     }
 
     /// Navigates to the staging pose in front of a landmark, then drives straight up to it.
@@ -128,7 +140,7 @@ impl Plan {
             retries: 2,
         });
         self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.12)), 0.03, 0.12);
-        self.hand(Box::new(|env| grasps::hand_in_base(env, Vector::new(0.42, 0.0, 1.12), None)), 0.04, 0.15);
+        self.carry();
     }
 
     /// Puts the held bowl down with its floor at `at`, lets go and tucks the arm.
@@ -225,19 +237,7 @@ impl Plan {
         );
         // Roll about the base's forward axis, the line from the hand through the bowl's centre: the
         // mouth turns sideways and the trash drops out right over the can.
-        for angle in [0.8, 0.8, 0.8] {
-            self.hand(
-                Box::new(move |env| {
-                    let base = *env.world().bodies[env.robot().base].position();
-                    let hand = *env.world().bodies[env.robot().gripper].position();
-                    let tip = Rotation::from_axis_angle(base.rotation * Vector::X, angle);
-                    Some(Pose::from_parts(hand.translation, tip * hand.rotation))
-                }),
-                0.05,
-                0.25,
-            );
-        }
-        // The bowl is righted by whatever moves it next.
+        self.tip(0.8);
         self.push(Skill::WaitUntil {
             condition: Box::new(|env| {
                 env.scene().region(names::TRASH_CAN_INSIDE).is_some_and(|r| {
@@ -246,6 +246,29 @@ impl Plan {
             }),
             steps: 40,
         });
+        // Empty, the bowl may swing: the arm's default pose untangles the roll, then the bowl is
+        // carried upright again.
+        self.push(Skill::Tuck);
+        self.carry();
+    }
+
+    /// Rolls the hand about the base's forward axis in three steps of `angle`, as far as the arm
+    /// gets.
+    fn tip(&mut self, angle: f32) {
+        for _ in 0..3 {
+            self.push(Skill::Hand {
+                target: Box::new(move |env| {
+                    let base = *env.world().bodies[env.robot().base].position();
+                    let hand = *env.world().bodies[env.robot().gripper].position();
+                    let tip = Rotation::from_axis_angle(base.rotation * Vector::X, angle);
+                    Some(Pose::from_parts(hand.translation, tip * hand.rotation))
+                }),
+                tolerance: 0.05,
+                speed: 0.25,
+                patience: 25,
+                required: false,
+            });
+        }
     }
 }
 
@@ -297,9 +320,11 @@ fn top_drawer_spot(env: &Env) -> Option<Vector> {
     grasps::region_floor(env, &names::inside_of(names::DRAWER_TOP), 0.06, 0.0)
 }
 
+/// Above the basin, on the robot's side of its middle.
 fn sink_drop(env: &Env) -> Option<Vector> {
     let basin = env.scene().region(names::SINK_BASIN)?.world_pose(env.world());
-    Some(basin.translation + Vector::Z * 0.2)
+    let toward_robot = basin.rotation * Vector::X;
+    Some(basin.translation + toward_robot * 0.07 + Vector::Z * 0.2)
 }
 
 /// Opens the dishwasher and pulls out its tray, starting anywhere.

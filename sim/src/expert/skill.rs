@@ -40,6 +40,10 @@ pub enum Skill {
         tolerance: f32,
         /// Fraction of the per-step arm limits to move by.
         speed: f32,
+        /// Steps after which to give up: fail if `required`, else go on.
+        patience: u32,
+        /// Whether not getting there is a failure.
+        required: bool,
     },
     /// With the gripper holding an articulated part, move the hand so that the part opens to
     /// `to` (rad or m).
@@ -174,7 +178,7 @@ impl Executor {
                 }
                 self.drive(state, env, *speed, false)
             }
-            Skill::Hand { target, tolerance, speed } => {
+            Skill::Hand { target, tolerance, speed, patience, required } => {
                 if state.pose.is_none() {
                     let Some(pose) = target(env) else { return Progress::Failed("no hand target".into()) };
                     state.pose = Some(pose);
@@ -186,8 +190,15 @@ impl Executor {
                 if error < *tolerance && angle < 0.06 {
                     return Progress::Done;
                 }
-                if let Some(f) = timeout(160, &format!("reaching (still {error:.3} m, {angle:.2} rad off)")) {
-                    return f;
+                if state.steps > *patience {
+                    if !required {
+                        return Progress::Done;
+                    }
+                    return Progress::Failed(format!(
+                        "reaching did not finish in {patience} steps (still {error:.3} m, {angle:.2} rad off; hand {:?}, target {:?})",
+                        base_frame(env, hand.translation),
+                        base_frame(env, target.translation)
+                    ));
                 }
                 self.reach(env, &target, *speed)
             }
@@ -252,4 +263,9 @@ impl Executor {
             Some(base) => Progress::Act(self.action(base, [0.0; 3], [0.0; 3], tuck, env)),
         }
     }
+}
+
+fn base_frame(env: &Env, p: Vector) -> [f32; 3] {
+    let q = env.world().bodies[env.robot().base].position().inverse_transform_point(p);
+    [(q.x * 100.0).round() / 100.0, (q.y * 100.0).round() / 100.0, (q.z * 100.0).round() / 100.0]
 }
