@@ -4,14 +4,14 @@ use momart_sim::{Env, EnvConfig, ObservationSpec};
 fn main() {
     let mut config = EnvConfig::new("table-cleanup-to-sink");
     config.observe = ObservationSpec::PROPRIO_ONLY;
-    let mut env = Env::new(config, 3).unwrap();
+    let mut env = Env::new(config, 4).unwrap();
     let mut expert = Expert::new(&env, ExpertMode::Expert, 0).unwrap();
     let bowl = env.scene().body("bowl").unwrap();
     for _ in 0..700 {
         let a = expert.act(&env);
         env.step(&a).unwrap();
         let (i, _) = expert.progress();
-        if i == 10 && env.step_count() % 10 == 0 {
+        if (12..=16).contains(&i) && env.step_count() % 4 == 0 {
             let w = env.world();
             let mb = robot_multibody(w, env.robot());
             let q: Vec<f32> = env.robot().fingers.iter().map(|f| joint_position(mb, f)).collect();
@@ -31,7 +31,10 @@ fn main() {
             let _ = (trash, can, up);
             let base = w.bodies[env.robot().base].position();
             let _ = (q, local, contacts);
-            println!("{} skill {i} base {:?} yaw {:.2} action {:?}", env.step_count(), base.translation, { let f = base.rotation * momart_sim::rapier3d::prelude::Vector::X; f.y.atan2(f.x) }, &a.as_array()[..2]);
+            let trash = w.bodies[env.scene().body("trash").unwrap()].translation();
+            let can = w.bodies[env.scene().body("trash_can").unwrap()].translation();
+            let _ = base;
+            println!("{} skill {i} trash-bowl {:?} up {:?}", env.step_count(), trash - b, w.bodies[bowl].position().rotation * momart_sim::rapier3d::prelude::Vector::Z);
         }
     }
 }

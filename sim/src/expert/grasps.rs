@@ -44,18 +44,24 @@ pub fn lateral_of_bowl(env: &Env, landmark_name: &str) -> Option<f32> {
     Some((bowl.translation - l.translation).dot(l.rotation * Vector::Y))
 }
 
-/// The grasp on the bowl's rim nearest the robot, `above` metres higher (0 for the grasp
-/// itself): the gripper points down with its fingers across the wall.
+/// The robot's left, horizontal: the bowl is held by its rim on that side, so that rolling the
+/// hand about the robot's forward axis tips the bowl's far side down, away from the gripper.
+fn robot_left(env: &Env) -> Vector {
+    env.world().bodies[env.robot().base].position().rotation * Vector::Y
+}
+
+/// The grasp on the bowl's rim on the robot's left, `above` metres higher (0 for the grasp
+/// itself), `miss` metres off along the rim: the gripper points down with its fingers across the
+/// wall.
 pub fn bowl_rim(env: &Env, above: f32, miss: f32) -> Option<Pose> {
     let bowl = object(env, names::BOWL)?;
-    let base = env.world().bodies[env.robot().base].translation();
-    let to_robot = Vector::new(base.x - bowl.translation.x, base.y - bowl.translation.y, 0.0).normalize_or_zero();
+    let left = robot_left(env);
     let [radius, height] = BOWL;
     let up = bowl.rotation * Vector::Z;
     let rim_top = bowl.translation + up * (0.01 + height);
-    let side = Vector::Z.cross(to_robot);
-    let p = rim_top + to_robot * (radius - 0.004) + Vector::Z * (above - 0.004) + side * miss;
-    Some(Pose::from_parts(p, pointing_down(to_robot)))
+    let along = Vector::Z.cross(left);
+    let p = rim_top + left * (radius - 0.004) + Vector::Z * (above - 0.004) + along * miss;
+    Some(Pose::from_parts(p, pointing_down(left)))
 }
 
 /// The grasp on a named handle, `out` metres in front of it (0 for the grasp itself).
@@ -67,17 +73,16 @@ pub fn handle(env: &Env, name: &str, out: f32) -> Option<Pose> {
 }
 
 /// The hand pose that puts the held bowl upright with its floor centre at `bowl_floor`, keeping
-/// the grasp, and turned about the vertical so that the hand is on the robot's side of it.
+/// the grasp, and turned about the vertical so that the hand is on the robot's left of it.
 pub fn hand_for_bowl_at(env: &Env, bowl_floor: Vector) -> Option<Pose> {
     let bowl = object(env, names::BOWL)?;
     let hand = *env.world().bodies[env.robot().gripper].position();
     let hand_in_bowl = bowl.inverse() * hand;
     let upright = Rotation::from_rotation_arc(bowl.rotation * Vector::Z, Vector::Z) * bowl.rotation;
     let offset = upright * hand_in_bowl.translation;
-    let base = env.world().bodies[env.robot().base].translation();
-    let to_robot = Vector::new(base.x - bowl_floor.x, base.y - bowl_floor.y, 0.0);
+    let left = robot_left(env);
     let flat = Vector::new(offset.x, offset.y, 0.0);
-    let turn = flat.cross(to_robot).z.atan2(flat.dot(to_robot));
+    let turn = flat.cross(left).z.atan2(flat.dot(left));
     let level = Rotation::from_rotation_z(turn) * upright;
     Some(Pose::from_parts(bowl_floor, level) * hand_in_bowl)
 }

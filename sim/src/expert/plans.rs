@@ -224,20 +224,18 @@ impl Plan {
     /// Holds the bowl over the trash can, tips it until the trash falls out, and rights it.
     fn empty_trash(&mut self) {
         self.hesitate();
-        self.hand(
-            Box::new(|env| {
-                let can = grasps::object(env, names::TRASH_CAN)?.translation;
-                let base = env.world().bodies[env.robot().base].translation();
-                let toward = Vector::new(base.x - can.x, base.y - can.y, 0.0).normalize_or_zero();
-                let floor = can + toward * 0.03 + Vector::Z * (kitchen::TRASH_CAN[1] + 0.18);
-                grasps::hand_for_bowl_at(env, floor)
-            }),
-            0.03,
-            0.15,
-        );
-        // Roll about the base's forward axis, the line from the hand through the bowl's centre: the
-        // mouth turns sideways and the trash drops out right over the can.
-        self.tip(0.8);
+        self.hand(Box::new(|env| pouring(env, 0.0)), 0.03, 0.15);
+        // Roll about the base's forward axis through the hand on the bowl's left rim: the right rim
+        // goes down, and the trash drops out over the can, clear of the gripper.
+        for angle in [0.8, 1.6, 2.0] {
+            self.push(Skill::Hand {
+                target: Box::new(move |env| pouring(env, angle)),
+                tolerance: 0.05,
+                speed: 0.12,
+                patience: 30,
+                required: false,
+            });
+        }
         self.push(Skill::WaitUntil {
             condition: Box::new(|env| {
                 env.scene().region(names::TRASH_CAN_INSIDE).is_some_and(|r| {
@@ -251,25 +249,18 @@ impl Plan {
         self.push(Skill::Tuck);
         self.carry();
     }
+}
 
-    /// Rolls the hand about the base's forward axis in three steps of `angle`, as far as the arm
-    /// gets.
-    fn tip(&mut self, angle: f32) {
-        for _ in 0..3 {
-            self.push(Skill::Hand {
-                target: Box::new(move |env| {
-                    let base = *env.world().bodies[env.robot().base].position();
-                    let hand = *env.world().bodies[env.robot().gripper].position();
-                    let tip = Rotation::from_axis_angle(base.rotation * Vector::X, angle);
-                    Some(Pose::from_parts(hand.translation, tip * hand.rotation))
-                }),
-                tolerance: 0.05,
-                speed: 0.25,
-                patience: 25,
-                required: false,
-            });
-        }
-    }
+/// The hand holding the bowl over the trash can, rolled by `angle` from upright about the base's
+/// forward axis.
+fn pouring(env: &Env, angle: f32) -> Option<Pose> {
+    let can = grasps::object(env, names::TRASH_CAN)?.translation;
+    let base = *env.world().bodies[env.robot().base].position();
+    let toward = Vector::new(base.translation.x - can.x, base.translation.y - can.y, 0.0).normalize_or_zero();
+    let floor = can + toward * 0.1 + Vector::Z * (kitchen::TRASH_CAN[1] + 0.14);
+    let upright = grasps::hand_for_bowl_at(env, floor)?;
+    let roll = Rotation::from_axis_angle(base.rotation * Vector::X, angle);
+    Some(Pose::from_parts(upright.translation, roll * upright.rotation))
 }
 
 fn handle_name(part: &'static str) -> &'static str {

@@ -270,7 +270,8 @@ pub fn trash_can(b: &mut SceneBuilder<'_>, pose: Pose) {
         span_part(Vector::new(-hs, hs - t, 0.0), Vector::new(hs, hs, h), c),
     ];
     let body = b.add(names::TRASH_CAN, RigidBodyBuilder::fixed().pose(pose), parts, 0.6, 0.0);
-    b.region(names::TRASH_CAN_INSIDE, body, Pose::translation(0.0, 0.0, h * 0.5), Vector::new(hs - t, hs - t, h * 0.5));
+    // Up to 5 cm under the rim: what is held over the can is not in it.
+    b.region(names::TRASH_CAN_INSIDE, body, Pose::translation(0.0, 0.0, h * 0.45), Vector::new(hs - t, hs - t, h * 0.45));
     let front = pose.translation + Vector::new(0.0, hs, 0.0);
     b.landmark(
         names::TRASH_CAN,

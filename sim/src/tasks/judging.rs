@@ -48,8 +48,9 @@ impl TaskContext<'_> {
         self.holds(names::BOWL)
     }
 
-    /// Whether the trash lies in the trash can.
+    /// Whether the trash lies in the trash can (not merely falling through it).
     pub fn trash_emptied(&self) -> bool {
-        self.is_in(names::TRASH, names::TRASH_CAN_INSIDE)
+        let resting = self.scene.body(names::TRASH).is_some_and(|t| self.world.bodies[t].linvel().length() < AT_REST_SPEED);
+        resting && self.is_in(names::TRASH, names::TRASH_CAN_INSIDE)
     }
 }
