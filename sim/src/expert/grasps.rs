@@ -14,11 +14,6 @@ pub fn pointing_down(d: Vector) -> Rotation {
     Rotation::from_mat3(&Mat3::from_cols(Vector::NEG_Z, d, Vector::NEG_Z.cross(d)))
 }
 
-/// The gripper pointing along the horizontal `d`, its fingers opening vertically.
-pub fn pointing_level(d: Vector) -> Rotation {
-    Rotation::from_mat3(&Mat3::from_cols(d, Vector::Z, d.cross(Vector::Z)))
-}
-
 /// The floor pose `standoff` metres in front of a landmark and `lateral` along it, facing it.
 pub fn in_front_of(landmark: &Pose, standoff: f32, lateral: f32) -> Pose2 {
     let out = landmark.rotation * Vector::X;
@@ -50,41 +45,53 @@ fn robot_left(env: &Env) -> Vector {
     env.world().bodies[env.robot().base].position().rotation * Vector::Y
 }
 
-/// The grasp on the bowl's rim on the robot's left, `above` metres higher (0 for the grasp
-/// itself), `miss` metres off along the rim: the gripper points down with its fingers across the
-/// wall.
-pub fn bowl_rim(env: &Env, above: f32, miss: f32) -> Option<Pose> {
+/// The grasp on the bowl's rim on the robot's left (`side` 1) or right (-1), `above` metres higher
+/// (0 for the grasp itself), `miss` metres off along the rim: the gripper points down with its
+/// fingers across the wall.
+pub fn bowl_rim(env: &Env, above: f32, miss: f32, side: f32) -> Option<Pose> {
     let bowl = object(env, names::BOWL)?;
-    let left = robot_left(env);
+    let left = robot_left(env) * side;
     let [radius, height] = BOWL;
     let up = bowl.rotation * Vector::Z;
     let rim_top = bowl.translation + up * (0.01 + height);
     let along = Vector::Z.cross(left);
-    let p = rim_top + left * (radius - 0.004) + Vector::Z * (above - 0.004) + along * miss;
+    let p = rim_top + left * (radius - 0.004) + Vector::Z * (above + 0.004) + along * miss;
     Some(Pose::from_parts(p, pointing_down(left)))
 }
 
-/// The grasp on a named handle, `out` metres in front of it (0 for the grasp itself).
-pub fn handle(env: &Env, name: &str, out: f32) -> Option<Pose> {
+/// The grasp on a named handle from above, `above` metres over it (0 for the grasp itself): the
+/// gripper points down with its fingers closing across the bar or edge.
+pub fn handle(env: &Env, name: &str, above: f32) -> Option<Pose> {
     let h = env.scene().handle(name)?.world_pose(env.world());
     let outward = h.rotation * Vector::X;
-    let d = Vector::new(-outward.x, -outward.y, 0.0).normalize_or_zero();
-    Some(Pose::from_parts(h.translation + outward * out, pointing_level(d)))
+    let d = Vector::new(outward.x, outward.y, 0.0).normalize_or_zero();
+    Some(Pose::from_parts(h.translation + Vector::Z * above, pointing_down(d)))
 }
 
 /// The hand pose that puts the held bowl upright with its floor centre at `bowl_floor`, keeping
-/// the grasp, and turned about the vertical so that the hand is on the robot's left of it.
+/// the grasp, and turned about the vertical so that the hand is on the robot's left or right of
+/// it, whichever is nearer.
 pub fn hand_for_bowl_at(env: &Env, bowl_floor: Vector) -> Option<Pose> {
     let bowl = object(env, names::BOWL)?;
     let hand = *env.world().bodies[env.robot().gripper].position();
     let hand_in_bowl = bowl.inverse() * hand;
     let upright = Rotation::from_rotation_arc(bowl.rotation * Vector::Z, Vector::Z) * bowl.rotation;
     let offset = upright * hand_in_bowl.translation;
-    let left = robot_left(env);
     let flat = Vector::new(offset.x, offset.y, 0.0);
-    let turn = flat.cross(left).z.atan2(flat.dot(left));
+    let side = robot_left(env) * flat.dot(robot_left(env)).signum();
+    let turn = flat.cross(side).z.atan2(flat.dot(side));
     let level = Rotation::from_rotation_z(turn) * upright;
     Some(Pose::from_parts(bowl_floor, level) * hand_in_bowl)
+}
+
+/// Which rim of the bowl to hold: the robot's left (1), unless the bowl stands in the named region
+/// closer to its left wall than to its right one (-1), where the fingers would hit the wall.
+pub fn roomier_side(env: &Env, region: Option<&str>) -> f32 {
+    let (Some(region), Some(bowl)) = (region.and_then(|r| env.scene().region(r)), object(env, names::BOWL)) else {
+        return 1.0;
+    };
+    let centre = region.world_pose(env.world()).translation;
+    if (centre - bowl.translation).dot(robot_left(env)) >= 0.0 { 1.0 } else { -1.0 }
 }
 
 /// A point on the floor of a named region: `along` from its centre in the region's x (toward the

@@ -22,7 +22,9 @@ const AT_TRASH_CAN: f32 = 0.45;
 /// Working at the sink.
 const AT_SINK: f32 = 0.34;
 /// Opening the dishwasher door and tray, and the dresser's drawers.
-const AT_HANDLES: f32 = 0.55;
+const AT_HANDLES: f32 = 0.65;
+/// Pulling out the tray, under the open door.
+const AT_TRAY_HANDLE: f32 = 0.58;
 /// Reaching into the pulled-out tray.
 const AT_TRAY: f32 = 0.66;
 /// Reaching into a pulled-out drawer.
@@ -115,23 +117,26 @@ impl Plan {
         });
     }
 
-    /// Moves the open hand above the bowl's rim and down onto it, `miss` metres to the side.
-    fn reach_rim(&mut self, miss: f32) {
-        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.12, miss)), 0.02, 0.15);
-        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.0, miss)), 0.01, 0.08);
+    /// Moves the open hand above the bowl's rim and down onto it, `miss` metres to the side, on
+    /// the side of the rim with room for the fingers in `container`.
+    fn reach_rim(&mut self, miss: f32, container: Option<&'static str>) {
+        let side = move |env: &Env| grasps::roomier_side(env, container);
+        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.12, miss, side(env))), 0.02, 0.15);
+        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.0, miss, side(env))), 0.01, 0.08);
     }
 
     /// Grasps the bowl by its rim and lifts it to the carrying pose, retrying a missed grasp.
-    fn pick_bowl(&mut self) {
+    /// `container` is the region it stands in, if its walls are near.
+    fn pick_bowl(&mut self, container: Option<&'static str>) {
         self.hesitate();
         if self.quirks.chance(0.3) {
             // The suboptimal operator misses the first grasp now and then: closes beside the rim.
-            self.reach_rim(0.07);
+            self.reach_rim(0.07, container);
             self.push(Skill::Grip { close: true, steps: 24 });
             self.push(Skill::Grip { close: false, steps: 8 });
         }
         let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
-        self.reach_rim(0.0);
+        self.reach_rim(0.0, container);
         self.push(Skill::Grip { close: true, steps: 24 });
         self.push(Skill::Check {
             condition: Box::new(|env| holds(env, names::BOWL)),
@@ -156,7 +161,7 @@ impl Plan {
     /// Grasps a handle and retries a missed grasp.
     fn grasp_handle(&mut self, handle: &'static str, part: &'static str) {
         let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
-        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.1)), 0.02, 0.15);
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.12)), 0.02, 0.15);
         self.hand(Box::new(move |env| grasps::handle(env, handle, 0.0)), 0.01, 0.08);
         self.push(Skill::Grip { close: true, steps: 24 });
         self.push(Skill::Check {
@@ -167,17 +172,17 @@ impl Plan {
         });
     }
 
-    /// Lets go of a handle and backs the hand out.
+    /// Lets go of a handle and lifts the hand off it.
     fn release_handle(&mut self) {
         self.push(Skill::Grip { close: false, steps: 8 });
-        self.hand(
-            Box::new(|env| {
-                let hand = *env.world().bodies[env.robot().gripper].position();
-                grasps::hand_moved(env, hand.rotation * Vector::NEG_X * 0.1)
-            }),
-            0.03,
-            0.12,
-        );
+        // At the edge of the workspace after a pull the hand may not rise all the way: enough.
+        self.push(Skill::Hand {
+            target: Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.12)),
+            tolerance: 0.03,
+            speed: 0.12,
+            patience: 20,
+            required: false,
+        });
         self.push(Skill::Tuck);
     }
 
@@ -263,6 +268,16 @@ fn pouring(env: &Env, angle: f32) -> Option<Pose> {
     Some(Pose::from_parts(upright.translation, roll * upright.rotation))
 }
 
+const TRAY_INSIDE: &str = "dishwasher_tray_inside";
+
+fn drawer_inside(drawer: &str) -> &'static str {
+    match drawer {
+        names::DRAWER_TOP => "dresser_drawer_top_inside",
+        names::DRAWER_MIDDLE => "dresser_drawer_middle_inside",
+        _ => "dresser_drawer_bottom_inside",
+    }
+}
+
 fn handle_name(part: &'static str) -> &'static str {
     match part {
         names::DISHWASHER_DOOR => "dishwasher_door_handle",
@@ -322,6 +337,8 @@ fn sink_drop(env: &Env) -> Option<Vector> {
 fn open_dishwasher(plan: &mut Plan) {
     plan.go_to(names::DISHWASHER, AT_HANDLES, centred);
     plan.open_door();
+    // Under the open door, closer to the tray.
+    plan.drive(AT_HANDLES - AT_TRAY_HANDLE, 0.2);
     plan.pull_out(names::DISHWASHER_TRAY);
 }
 
@@ -337,7 +354,7 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
                 open_dishwasher(&mut plan);
             }
             plan.go_to(names::TABLE, AT_TABLE, bowl_from_table);
-            plan.pick_bowl();
+            plan.pick_bowl(None);
             plan.go_to(names::TRASH_CAN, AT_TRASH_CAN, centred);
             plan.empty_trash();
             if to_dishwasher {
@@ -354,7 +371,7 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
         TableSetup::FROM_DISHWASHER => {
             open_dishwasher(&mut plan);
             plan.go_to(names::DISHWASHER, AT_TRAY, bowl_from_dishwasher);
-            plan.pick_bowl();
+            plan.pick_bowl(Some(TRAY_INSIDE));
             plan.drive(-0.35, 0.25);
             plan.go_to(names::TABLE, AT_TABLE, centred);
             plan.place_bowl(table_spot);
@@ -367,7 +384,7 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
                 plan.pull_out(drawer);
                 if holds_bowl {
                     plan.go_to(names::DRESSER, AT_DRAWER, bowl_from_dresser);
-                    plan.pick_bowl();
+                    plan.pick_bowl(Some(drawer_inside(drawer)));
                     plan.drive(-0.35, 0.25);
                     break;
                 }
@@ -380,7 +397,7 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
             plan.go_to(names::DRESSER, AT_HANDLES, centred);
             plan.pull_out(names::DRAWER_TOP);
             plan.go_to(names::DISHWASHER, AT_TRAY, bowl_from_dishwasher);
-            plan.pick_bowl();
+            plan.pick_bowl(Some(TRAY_INSIDE));
             plan.drive(-0.35, 0.25);
             plan.go_to(names::DRESSER, AT_DRAWER, centred);
             plan.place_bowl(top_drawer_spot);

@@ -249,7 +249,14 @@ impl Executor {
 
     fn reach(&self, env: &Env, target: &Pose, speed: f32) -> Progress {
         let base = *env.world().bodies[env.robot().base].position();
-        let current = ArmController::end_effector_in_base(env.robot(), env.world());
+        // Steer the arm controller's target, not the lagging hand: the target then stops where
+        // it should, instead of overshooting by the lag.
+        let current = match env.controllers().arm.target {
+            Some((p, q)) if !env.controllers().arm.resetting => {
+                Pose::from_parts(Vector::from(p), Rotation::from_array(q))
+            }
+            _ => ArmController::end_effector_in_base(env.robot(), env.world()),
+        };
         let (dp, dr) = arm_deltas_toward(&env.config().arm, &current, &(base.inverse() * target), speed * self.pace);
         Progress::Act(self.action([0.0; 2], dp, dr, false, env))
     }

@@ -21,6 +21,9 @@ pub const DRAWER_TRAVEL: f32 = 0.36;
 /// Depth of a drawer box behind its front (m).
 pub const DRAWER_DEPTH: f32 = 0.4;
 
+/// How far the dresser's D-handles stand out of the drawer fronts (m).
+pub const HANDLE_REACH: f32 = 0.085;
+
 /// Width, depth and height of the dishwasher (m). It is installed raised, as in accessible
 /// kitchens, so that its door opens above the robot's base (0.35 m tall) and the robot can stand
 /// close enough to reach the tray.
@@ -60,7 +63,9 @@ const BASIN_STEEL: [f32; 3] = [0.75, 0.78, 0.8];
 const TRASH_CAN_COLOR: [f32; 3] = [0.14, 0.42, 0.22];
 
 /// A horizontal bar handle standing `reach` out of a front at x = `front_x`, at height `z`, of
-/// length `length`, with its two posts; and the handle's grasp frame.
+/// length `length`, with its two posts; and the handle's grasp frame. A D-handle stands 8.5 cm
+/// out, so that a gripper coming from above fits its fingers around the bar and its palm clears
+/// the front.
 fn bar_handle(front_x: f32, z: f32, length: f32, reach: f32) -> (Vec<Part>, Pose) {
     let bar = 0.02;
     let x = front_x + reach;
@@ -117,7 +122,7 @@ pub fn dresser(b: &mut SceneBuilder<'_>, frame: Pose) {
                 WOOD,
             ),
         ];
-        let (handle_parts, handle) = bar_handle(0.0, 0.02, 0.2, 0.045);
+        let (handle_parts, handle) = bar_handle(0.0, 0.02, 0.2, HANDLE_REACH);
         parts.extend(handle_parts);
         let drawer = b.articulated(
             name,
@@ -144,6 +149,10 @@ pub fn dresser(b: &mut SceneBuilder<'_>, frame: Pose) {
 
 /// Builds the dishwasher at `frame`: a raised cavity, a door hinged at its bottom edge that
 /// drops open, damped, under its own weight once pulled past a few degrees, and a tray on rails.
+///
+/// Nothing sticks out of the door (it is opened by the grip along its top edge), so that once
+/// open it leaves room for the robot's base under it; and the top panel starts 15 cm behind the
+/// front, so that a gripper can reach down to the door's edge and to the tray's front wall.
 pub fn dishwasher(b: &mut SceneBuilder<'_>, frame: Pose) {
     let [w, d, h] = DISHWASHER;
     let t = 0.02;
@@ -152,7 +161,7 @@ pub fn dishwasher(b: &mut SceneBuilder<'_>, frame: Pose) {
     let top = hinge + DISHWASHER_DOOR + 0.005;
     let carcass = vec![
         span_part(Vector::new(-d, -hw, 0.0), Vector::new(0.0, hw, hinge), STEEL),
-        span_part(Vector::new(-d, -hw, top), Vector::new(0.0, hw, h), COUNTER_TOP),
+        span_part(Vector::new(-d, -hw, top), Vector::new(-0.15, hw, h), COUNTER_TOP),
         span_part(Vector::new(-d, -hw, hinge), Vector::new(-d + t, hw, top), STEEL),
         span_part(Vector::new(-d, -hw, hinge), Vector::new(0.0, -hw + t, top), STEEL),
         span_part(Vector::new(-d, hw - t, hinge), Vector::new(0.0, hw, top), STEEL),
@@ -165,10 +174,12 @@ pub fn dishwasher(b: &mut SceneBuilder<'_>, frame: Pose) {
     // up in front of the cavity with its centre of mass behind the hinge, so that it stays shut,
     // and drops open once pulled past a few degrees.
     let door_h = DISHWASHER_DOOR;
-    let mut door_parts =
-        vec![span_part(Vector::new(-0.03, -hw + 0.01, 0.005), Vector::new(0.0, hw - 0.01, door_h), DOOR)];
-    let (handle_parts, handle) = bar_handle(0.0, door_h - 0.055, 0.36, 0.045);
-    door_parts.extend(handle_parts);
+    let door_parts = vec![
+        span_part(Vector::new(-0.03, -hw + 0.01, 0.005), Vector::new(0.0, hw - 0.01, door_h - 0.02), DOOR),
+        span_part(Vector::new(-0.03, -hw + 0.01, door_h - 0.02), Vector::new(0.0, hw - 0.01, door_h), HANDLE),
+    ];
+    // The grip: the door's top edge, held from above with a finger on each face.
+    let handle = Pose::translation(-0.015, 0.0, door_h - 0.02);
     let door = b.articulated(
         names::DISHWASHER_DOOR,
         body,
@@ -188,15 +199,15 @@ pub fn dishwasher(b: &mut SceneBuilder<'_>, frame: Pose) {
     let htw = tw * 0.5;
     let rim = 0.06;
     let wall = 0.01;
-    let mut tray_parts = vec![
+    let tray_parts = vec![
         span_part(Vector::new(-td, -htw, 0.0), Vector::new(0.0, htw, 0.01), TRAY),
         span_part(Vector::new(-wall, -htw, 0.0), Vector::new(0.0, htw, rim), TRAY),
         span_part(Vector::new(-td, -htw, 0.0), Vector::new(-td + wall, htw, rim), TRAY),
         span_part(Vector::new(-td, -htw, 0.0), Vector::new(0.0, -htw + wall, rim), TRAY),
         span_part(Vector::new(-td, htw - wall, 0.0), Vector::new(0.0, htw, rim), TRAY),
     ];
-    let (handle_parts, handle) = bar_handle(0.0, rim - 0.012, 0.3, 0.03);
-    tray_parts.extend(handle_parts);
+    // The grip: the front wall's top edge, held from above.
+    let handle = Pose::translation(-wall * 0.5, 0.0, rim - 0.02);
     let tray = b.articulated(
         names::DISHWASHER_TRAY,
         body,

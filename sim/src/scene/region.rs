@@ -29,8 +29,9 @@ impl Region {
     }
 }
 
-/// A grasp frame on a handle bar: origin on the bar's axis, x pointing out of the furniture
-/// (toward whoever pulls), y along the bar.
+/// A grasp frame on a handle bar or a graspable edge: origin where the gripper's centre goes when
+/// it holds it from above, x pointing out of the furniture (toward whoever pulls; the fingers
+/// close along it), y along the bar or edge.
 #[derive(Clone, Debug)]
 pub struct Handle {
     /// Unique name (for example `dishwasher_door_handle`).
