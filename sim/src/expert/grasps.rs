@@ -65,7 +65,12 @@ pub fn handle(env: &Env, name: &str, above: f32) -> Option<Pose> {
     let h = env.scene().handle(name)?.world_pose(env.world());
     let outward = h.rotation * Vector::X;
     let d = Vector::new(outward.x, outward.y, 0.0).normalize_or_zero();
-    Some(Pose::from_parts(h.translation + Vector::Z * above, pointing_down(d)))
+    // Fingers either way round close on the bar alike: take the one nearer the hand's roll now.
+    let hand = env.world().bodies[env.robot().gripper].position().rotation;
+    let turn = |r: Rotation| (r * hand.inverse()).to_scaled_axis().length();
+    let (a, b) = (pointing_down(d), pointing_down(-d));
+    let rotation = if turn(a) <= turn(b) { a } else { b };
+    Some(Pose::from_parts(h.translation + Vector::Z * above, rotation))
 }
 
 /// The hand pose that puts the held bowl upright with its floor centre at `bowl_floor`, keeping

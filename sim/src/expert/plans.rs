@@ -85,14 +85,16 @@ impl Plan {
 
     /// Lifts the held bowl, upright, to where it is carried: above every counter, close in.
     fn carry(&mut self) {
-        self.hand(
-            Box::new(|env| {
+        self.push(Skill::Hand {
+            target: Box::new(|env| {
                 let base = *env.world().bodies[env.robot().base].position();
-                grasps::hand_for_bowl_at(env, base.transform_point(Vector::new(0.5, 0.0, 1.05)))
+                grasps::hand_for_bowl_at(env, base.transform_point(Vector::new(0.45, 0.0, 0.98)))
             }),
-            0.04,
-            0.2,
-        );
+            tolerance: 0.05,
+            speed: 0.3,
+            patience: 50,
+            required: false,
+        });
     }
 
     /// Navigates to the staging pose in front of a landmark, then drives straight up to it.
@@ -103,6 +105,21 @@ impl Plan {
             Box::new(move |env: &Env| Some(in_front_of(&grasps::landmark(env, landmark)?, standoff, lateral(env))))
         };
         self.push(Skill::Navigate { goal: goal(STAGING), via });
+        // An empty hand is raised out of the way of open drawers and doors before driving up.
+        self.push(Skill::Hand {
+            target: Box::new(|env| {
+                if env.controllers().gripper.attached.is_some() {
+                    return grasps::hand_moved(env, Vector::ZERO);
+                }
+                let base = *env.world().bodies[env.robot().base].position();
+                let forward = base.rotation * Vector::X;
+                Some(Pose::from_parts(base.transform_point(Vector::new(0.35, 0.0, 1.2)), grasps::pointing_down(forward)))
+            }),
+            tolerance: 0.06,
+            speed: 0.3,
+            patience: 60,
+            required: false,
+        });
         self.push(Skill::Approach { goal: goal(standoff), speed: 0.4 });
     }
 
@@ -121,7 +138,7 @@ impl Plan {
     /// the side of the rim with room for the fingers in `container`.
     fn reach_rim(&mut self, miss: f32, container: Option<&'static str>) {
         let side = move |env: &Env| grasps::roomier_side(env, container);
-        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.12, miss, side(env))), 0.02, 0.15);
+        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.12, miss, side(env))), 0.03, 0.3);
         self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.0, miss, side(env))), 0.01, 0.08);
     }
 
@@ -144,24 +161,24 @@ impl Plan {
             retry_from,
             retries: 2,
         });
-        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.12)), 0.03, 0.12);
+        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.12)), 0.04, 0.3);
         self.carry();
     }
 
     /// Puts the held bowl down with its floor at `at`, lets go and tucks the arm.
     fn place_bowl(&mut self, at: fn(&Env) -> Option<Vector>) {
         self.hesitate();
-        self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.12)), 0.03, 0.15);
+        self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.12)), 0.03, 0.3);
         self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.012)), 0.012, 0.06);
         self.push(Skill::Grip { close: false, steps: 10 });
-        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.15)), 0.03, 0.12);
+        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.15)), 0.05, 0.3);
         self.push(Skill::Tuck);
     }
 
     /// Grasps a handle and retries a missed grasp.
     fn grasp_handle(&mut self, handle: &'static str, part: &'static str) {
         let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
-        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.12)), 0.02, 0.15);
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.12)), 0.03, 0.3);
         self.hand(Box::new(move |env| grasps::handle(env, handle, 0.0)), 0.01, 0.08);
         self.push(Skill::Grip { close: true, steps: 24 });
         self.push(Skill::Check {
@@ -216,7 +233,7 @@ impl Plan {
         self.grasp_handle(handle_name(names::DISHWASHER_DOOR), names::DISHWASHER_DOOR);
         self.push(Skill::Articulate { part: names::DISHWASHER_DOOR, to: DOOR_RELEASE });
         self.push(Skill::Grip { close: false, steps: 6 });
-        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.35)), 0.04, 0.2);
+        self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.35)), 0.06, 0.3);
         self.push(Skill::WaitUntil {
             condition: Box::new(|env| {
                 env.scene().articulation(names::DISHWASHER_DOOR).is_some_and(|a| a.open_fraction(env.world()) > 0.97)
@@ -229,7 +246,7 @@ impl Plan {
     /// Holds the bowl over the trash can, tips it until the trash falls out, and rights it.
     fn empty_trash(&mut self) {
         self.hesitate();
-        self.hand(Box::new(|env| pouring(env, 0.0)), 0.03, 0.15);
+        self.hand(Box::new(|env| pouring(env, 0.0)), 0.03, 0.3);
         // Roll about the base's forward axis through the hand on the bowl's left rim: the right rim
         // goes down, and the trash drops out over the can, clear of the gripper.
         for angle in [0.8, 1.6, 2.0] {
@@ -362,9 +379,9 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
                 plan.place_bowl(tray_spot);
             } else {
                 plan.go_to(names::SINK, AT_SINK, centred);
-                plan.hand(Box::new(|env| grasps::hand_for_bowl_at(env, sink_drop(env)?)), 0.03, 0.15);
+                plan.hand(Box::new(|env| grasps::hand_for_bowl_at(env, sink_drop(env)?)), 0.04, 0.3);
                 plan.push(Skill::Grip { close: false, steps: 20 });
-                plan.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.1)), 0.03, 0.12);
+                plan.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.1)), 0.05, 0.3);
                 plan.push(Skill::Tuck);
             }
         }

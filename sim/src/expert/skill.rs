@@ -134,7 +134,8 @@ impl Executor {
         };
         match skill {
             Skill::Tuck => {
-                if ArmController::at_default_pose(&env.config().arm, env.robot(), env.world()) && state.steps > 1 {
+                // Near enough: navigation keeps resetting the arm while it drives.
+                if state.steps > 1 && near_default_pose(env, 0.15) {
                     return Progress::Done;
                 }
                 if let Some(f) = timeout(100, "tucking the arm") {
@@ -163,7 +164,7 @@ impl Executor {
                     return f;
                 }
                 let holding = env.controllers().gripper.attached.is_some();
-                self.drive(state, env, 0.7, !holding)
+                self.drive(state, env, 0.9, !holding)
             }
             Skill::Approach { goal, speed } => {
                 if state.path.is_none() {
@@ -263,7 +264,7 @@ impl Executor {
 
     fn drive(&self, state: &mut SkillState, env: &Env, speed: f32, tuck: bool) -> Progress {
         let Some((path, yaw, reverse)) = &state.path else { return Progress::Done };
-        let driving = Driving { speed: speed * self.pace, turn_rate: 1.2 * self.pace.max(0.5) };
+        let driving = Driving { speed: speed * self.pace, turn_rate: 1.4 * self.pace.max(0.5) };
         match follow(path, &mut state.waypoint, base_pose2(env), *yaw, driving, *reverse) {
             None if env.world().bodies[env.robot().base].linvel().length() < 0.05 => Progress::Done,
             None => Progress::Act(self.hold(env)),
@@ -275,4 +276,13 @@ impl Executor {
 fn base_frame(env: &Env, p: Vector) -> [f32; 3] {
     let q = env.world().bodies[env.robot().base].position().inverse_transform_point(p);
     [(q.x * 100.0).round() / 100.0, (q.y * 100.0).round() / 100.0, (q.z * 100.0).round() / 100.0]
+}
+
+/// Whether every arm joint is within `tolerance` (rad or m) of the default pose.
+fn near_default_pose(env: &Env, tolerance: f32) -> bool {
+    let multibody = crate::controllers::robot_multibody(env.world(), env.robot());
+    env.robot()
+        .ik_joints()
+        .zip(env.config().arm.default_pose)
+        .all(|(j, q)| (crate::controllers::joint_position(multibody, j) - q).abs() <= tolerance)
 }

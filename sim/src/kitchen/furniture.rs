@@ -16,6 +16,9 @@ pub const DRESSER: [f32; 3] = [0.8, 0.45, 1.0];
 /// The dresser's drawers, top first: name and the height range of its front.
 pub const DRAWERS: [(&str, [f32; 2]); 3] =
     [(names::DRAWER_TOP, [0.80, 0.98]), (names::DRAWER_MIDDLE, [0.59, 0.77]), (names::DRAWER_BOTTOM, [0.38, 0.56])];
+/// Where each drawer's handle sits across its front (m, same order). Staggered, so that a gripper
+/// coming down onto a lower handle does not meet the one above it.
+pub const DRAWER_HANDLE_OFFSETS: [f32; 3] = [0.0, 0.15, -0.15];
 /// How far a drawer pulls out (m).
 pub const DRAWER_TRAVEL: f32 = 0.36;
 /// Depth of a drawer box behind its front (m).
@@ -97,7 +100,7 @@ pub fn dresser(b: &mut SceneBuilder<'_>, frame: Pose) {
     b.region(names::DRESSER_TOP, body, Pose::translation(-d * 0.5, 0.0, h + 0.04), Vector::new(d * 0.5, hw, 0.05));
 
     let inner = hw - t;
-    for (name, [z0, z1]) in DRAWERS {
+    for ((name, [z0, z1]), handle_y) in DRAWERS.into_iter().zip(DRAWER_HANDLE_OFFSETS) {
         let zc = (z0 + z1) * 0.5;
         let fh = (z1 - z0) * 0.5;
         let dd = DRAWER_DEPTH;
@@ -122,8 +125,10 @@ pub fn dresser(b: &mut SceneBuilder<'_>, frame: Pose) {
                 WOOD,
             ),
         ];
-        let (handle_parts, handle) = bar_handle(0.0, 0.02, 0.2, HANDLE_REACH);
-        parts.extend(handle_parts);
+        let (handle_parts, handle) = bar_handle(0.0, 0.02, 0.14, HANDLE_REACH);
+        let shift = Pose::translation(0.0, handle_y, 0.0);
+        parts.extend(handle_parts.into_iter().map(|(pose, shape, color)| (shift * pose, shape, color)));
+        let handle = shift * handle;
         let drawer = b.articulated(
             name,
             body,
