@@ -14,6 +14,15 @@ pub fn pointing_down(d: Vector) -> Rotation {
     Rotation::from_mat3(&Mat3::from_cols(Vector::NEG_Z, d, Vector::NEG_Z.cross(d)))
 }
 
+/// The gripper pointing down with its fingers opening along `d`, turned whichever way round is
+/// nearer the hand's roll now: the two fingers close alike either way.
+fn nearer_roll(env: &Env, d: Vector) -> Rotation {
+    let hand = env.world().bodies[env.robot().gripper].position().rotation;
+    let turn = |r: Rotation| (r * hand.inverse()).to_scaled_axis().length();
+    let (a, b) = (pointing_down(d), pointing_down(-d));
+    if turn(a) <= turn(b) { a } else { b }
+}
+
 /// The floor pose `standoff` metres in front of a landmark and `lateral` along it, facing it.
 pub fn in_front_of(landmark: &Pose, standoff: f32, lateral: f32) -> Pose2 {
     let out = landmark.rotation * Vector::X;
@@ -56,7 +65,7 @@ pub fn bowl_rim(env: &Env, above: f32, miss: f32, side: f32) -> Option<Pose> {
     let rim_top = bowl.translation + up * (0.01 + height);
     let along = Vector::Z.cross(left);
     let p = rim_top + left * (radius - 0.004) + Vector::Z * (above + 0.004) + along * miss;
-    Some(Pose::from_parts(p, pointing_down(left)))
+    Some(Pose::from_parts(p, nearer_roll(env, left)))
 }
 
 /// The grasp on a named handle from above, `above` metres over it (0 for the grasp itself): the
@@ -65,12 +74,7 @@ pub fn handle(env: &Env, name: &str, above: f32) -> Option<Pose> {
     let h = env.scene().handle(name)?.world_pose(env.world());
     let outward = h.rotation * Vector::X;
     let d = Vector::new(outward.x, outward.y, 0.0).normalize_or_zero();
-    // Fingers either way round close on the bar alike: take the one nearer the hand's roll now.
-    let hand = env.world().bodies[env.robot().gripper].position().rotation;
-    let turn = |r: Rotation| (r * hand.inverse()).to_scaled_axis().length();
-    let (a, b) = (pointing_down(d), pointing_down(-d));
-    let rotation = if turn(a) <= turn(b) { a } else { b };
-    Some(Pose::from_parts(h.translation + Vector::Z * above, rotation))
+    Some(Pose::from_parts(h.translation + Vector::Z * above, nearer_roll(env, d)))
 }
 
 /// The hand pose that puts the held bowl upright with its floor centre at `bowl_floor`, keeping

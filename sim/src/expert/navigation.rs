@@ -222,6 +222,8 @@ pub fn follow(
     }
     let target = path[(*next).min(path.len() - 1)];
     let mut heading = (target[1] - y).atan2(target[0] - x);
+    // A goal a few centimetres behind is backed into, not turned around for.
+    let reverse = reverse || (to_goal < 0.25 && wrap(heading - yaw).abs() > std::f32::consts::FRAC_PI_2);
     if reverse {
         heading = wrap(heading + std::f32::consts::PI);
     }

@@ -29,6 +29,8 @@ const AT_TRAY_HANDLE: f32 = 0.58;
 const AT_TRAY: f32 = 0.66;
 /// Reaching into a pulled-out drawer.
 const AT_DRAWER: f32 = 0.62;
+/// Putting the bowl into the open top drawer.
+const AT_OPEN_DRAWER: f32 = 0.78;
 /// How far a drawer or the tray is pulled (m, of their 0.36 and 0.38 travel).
 const PULL: f32 = 0.33;
 /// The door is let go at this angle and drops open by itself.
@@ -88,7 +90,7 @@ impl Plan {
         self.push(Skill::Hand {
             target: Box::new(|env| {
                 let base = *env.world().bodies[env.robot().base].position();
-                grasps::hand_for_bowl_at(env, base.transform_point(Vector::new(0.45, 0.0, 0.98)))
+                grasps::hand_for_bowl_at(env, base.transform_point(Vector::new(0.45, 0.0, 1.03)))
             }),
             tolerance: 0.05,
             speed: 0.3,
@@ -125,13 +127,7 @@ impl Plan {
 
     /// Drives straight by `distance` (negative: backward), the arm held.
     fn drive(&mut self, distance: f32, speed: f32) {
-        self.push(Skill::Approach {
-            goal: Box::new(move |env: &Env| {
-                let [x, y, yaw] = super::navigation::base_pose2(env);
-                Some([x + distance * yaw.cos(), y + distance * yaw.sin(), yaw])
-            }),
-            speed,
-        });
+        self.push(Skill::Drive { distance, speed });
     }
 
     /// Moves the open hand above the bowl's rim and down onto it, `miss` metres to the side, on
@@ -168,7 +164,7 @@ impl Plan {
     /// Puts the held bowl down with its floor at `at`, lets go and tucks the arm.
     fn place_bowl(&mut self, at: fn(&Env) -> Option<Vector>) {
         self.hesitate();
-        self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.12)), 0.03, 0.3);
+        self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.2)), 0.03, 0.3);
         self.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, at(env)? + Vector::Z * 0.012)), 0.012, 0.06);
         self.push(Skill::Grip { close: false, steps: 10 });
         self.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.15)), 0.05, 0.3);
@@ -189,7 +185,8 @@ impl Plan {
         });
     }
 
-    /// Lets go of a handle and lifts the hand off it.
+    /// Lets go of a handle, lifts the hand off it and backs off a little, so that the arm going
+    /// to its default pose does not push the part back.
     fn release_handle(&mut self) {
         self.push(Skill::Grip { close: false, steps: 8 });
         // At the edge of the workspace after a pull the hand may not rise all the way: enough.
@@ -200,6 +197,7 @@ impl Plan {
             patience: 20,
             required: false,
         });
+        self.drive(-0.12, 0.3);
         self.push(Skill::Tuck);
     }
 
@@ -212,6 +210,7 @@ impl Plan {
         self.release_handle();
         if self.quirks.chance(0.25) {
             // The suboptimal operator pushes it back in and opens it again.
+            self.drive(0.12, 0.3);
             self.grasp_handle(handle, part);
             self.drive(PULL, 0.15);
             self.drive(-PULL, 0.15);
@@ -219,11 +218,13 @@ impl Plan {
         }
     }
 
-    /// Pushes a pulled-out drawer back in.
+    /// Pushes a pulled-out drawer back in, from where `release_handle` left the robot.
     fn push_in(&mut self, part: &'static str) {
+        self.drive(0.12, 0.3);
         self.grasp_handle(handle_name(part), part);
         self.drive(PULL, 0.15);
         self.release_handle();
+        self.drive(0.12, 0.3);
     }
 
     /// Opens the dishwasher door, standing at its handle: pulls it past its tipping point along
@@ -340,7 +341,7 @@ fn tray_spot(env: &Env) -> Option<Vector> {
 }
 
 fn top_drawer_spot(env: &Env) -> Option<Vector> {
-    grasps::region_floor(env, &names::inside_of(names::DRAWER_TOP), 0.06, 0.0)
+    grasps::region_floor(env, &names::inside_of(names::DRAWER_TOP), 0.1, 0.0)
 }
 
 /// Above the basin, on the robot's side of its middle.
@@ -416,7 +417,8 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
             plan.go_to(names::DISHWASHER, AT_TRAY, bowl_from_dishwasher);
             plan.pick_bowl(Some(TRAY_INSIDE));
             plan.drive(-0.35, 0.25);
-            plan.go_to(names::DRESSER, AT_DRAWER, centred);
+            // Not too close: the arm carrying the bowl would push the open drawer shut.
+            plan.go_to(names::DRESSER, AT_OPEN_DRAWER, centred);
             plan.place_bowl(top_drawer_spot);
         }
         _ => return None,

@@ -32,6 +32,14 @@ pub enum Skill {
         /// Speed (m/s).
         speed: f32,
     },
+    /// Drive straight along the current heading by `distance` (negative: backward), holding the
+    /// heading and the arm: how a drawer or tray is pulled and pushed.
+    Drive {
+        /// Distance (m).
+        distance: f32,
+        /// Speed (m/s).
+        speed: f32,
+    },
     /// Move the hand (`gripper_link`) to a world pose, the base still.
     Hand {
         /// The pose.
@@ -178,6 +186,24 @@ impl Executor {
                     return f;
                 }
                 self.drive(state, env, *speed, false)
+            }
+            Skill::Drive { distance, speed } => {
+                let [x, y, yaw] = base_pose2(env);
+                if state.path.is_none() {
+                    state.path = Some((vec![[x, y]], yaw, *distance < 0.0));
+                }
+                let Some((start, heading, _)) = &state.path else { return Progress::Done };
+                let along = (x - start[0][0]) * heading.cos() + (y - start[0][1]) * heading.sin();
+                let left = distance - along;
+                if left.abs() < 0.01 || left.signum() != distance.signum() {
+                    return Progress::Done;
+                }
+                if let Some(f) = timeout(200, "driving straight") {
+                    return f;
+                }
+                let v = left.signum() * (speed * self.pace).min(0.1 + 1.5 * left.abs());
+                let w = 2.0 * super::navigation::wrap(heading - yaw);
+                Progress::Act(self.action([v, w], [0.0; 3], [0.0; 3], false, env))
             }
             Skill::Hand { target, tolerance, speed, patience, required } => {
                 if state.pose.is_none() {
