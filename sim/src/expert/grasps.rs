@@ -68,13 +68,14 @@ pub fn bowl_rim(env: &Env, above: f32, miss: f32, side: f32) -> Option<Pose> {
     Some(Pose::from_parts(p, nearer_roll(env, left)))
 }
 
-/// The grasp on a named handle from above, `above` metres over it (0 for the grasp itself): the
-/// gripper points down with its fingers closing across the bar or edge.
-pub fn handle(env: &Env, name: &str, above: f32) -> Option<Pose> {
+/// The grasp on a named handle from above, `above` metres over it and `out` in front of it (both
+/// 0 for the grasp itself): the gripper points down with its fingers closing across the bar or
+/// edge.
+pub fn handle(env: &Env, name: &str, above: f32, out: f32) -> Option<Pose> {
     let h = env.scene().handle(name)?.world_pose(env.world());
     let outward = h.rotation * Vector::X;
     let d = Vector::new(outward.x, outward.y, 0.0).normalize_or_zero();
-    Some(Pose::from_parts(h.translation + Vector::Z * above, nearer_roll(env, d)))
+    Some(Pose::from_parts(h.translation + Vector::Z * above + d * out, nearer_roll(env, d)))
 }
 
 /// The hand pose that puts the held bowl upright with its floor centre at `bowl_floor`, keeping

@@ -107,8 +107,8 @@ impl Expert {
             match progress {
                 Progress::Act(action) => return action,
                 Progress::Done => {
-                    let hand = env.world().bodies[env.robot().gripper].translation();
-                    tracing::debug!(step = env.step_count(), skill = self.index, took = self.state.steps, ?hand, "skill done");
+                    let base = navigation::base_pose2(env);
+                    tracing::debug!(step = env.step_count(), skill = self.index, took = self.state.steps, ?base, "skill done");
                     self.advance(self.index + 1)
                 }
                 Progress::Jump(to) => self.advance(to),

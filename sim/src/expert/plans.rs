@@ -174,8 +174,10 @@ impl Plan {
     /// Grasps a handle and retries a missed grasp.
     fn grasp_handle(&mut self, handle: &'static str, part: &'static str) {
         let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
-        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.12)), 0.03, 0.3);
-        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.0)), 0.01, 0.08);
+        // In from the front just above it, clear of the handles above and below, then down.
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.06, 0.12)), 0.03, 0.3);
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.06, 0.0)), 0.02, 0.15);
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.0, 0.0)), 0.01, 0.08);
         self.push(Skill::Grip { close: true, steps: 24 });
         self.push(Skill::Check {
             condition: Box::new(move |env| holds(env, part)),
