@@ -229,11 +229,11 @@ pub fn follow(
     }
     let e = wrap(heading - yaw);
     let w = (2.5 * e).clamp(-driving.turn_rate, driving.turn_rate);
-    if e.abs() > 0.5 {
+    if e.abs() > 0.9 {
         return Some([0.0, w]);
     }
-    // Slow down to stop at the goal within the base's deceleration.
-    let v = driving.speed.min((2.0 * 0.6 * to_goal).sqrt()).min(0.15 + 2.0 * to_goal) * e.cos();
+    // Slow down to stop at the goal within the base's deceleration, and in tight turns.
+    let v = driving.speed.min((2.0 * 0.65 * to_goal).sqrt()).min(0.15 + 2.0 * to_goal) * e.cos().powi(2);
     Some([if reverse { -v } else { v }, w])
 }
 

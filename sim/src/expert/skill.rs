@@ -172,7 +172,7 @@ impl Executor {
                     return f;
                 }
                 let holding = env.controllers().gripper.attached.is_some();
-                self.drive(state, env, 0.9, !holding)
+                self.drive(state, env, 1.0, !holding)
             }
             Skill::Approach { goal, speed } => {
                 if state.path.is_none() {
@@ -250,7 +250,9 @@ impl Executor {
             }
             Skill::Grip { close, steps } => {
                 self.grasp = *close;
-                if state.steps > *steps {
+                // Closing is done once something is held (a check after it tells what).
+                let holding = *close && env.controllers().gripper.attached.is_some();
+                if state.steps > *steps || (holding && state.steps > 2) {
                     return Progress::Done;
                 }
                 Progress::Act(self.hold(env))
@@ -290,7 +292,7 @@ impl Executor {
 
     fn drive(&self, state: &mut SkillState, env: &Env, speed: f32, tuck: bool) -> Progress {
         let Some((path, yaw, reverse)) = &state.path else { return Progress::Done };
-        let driving = Driving { speed: speed * self.pace, turn_rate: 1.4 * self.pace.max(0.5) };
+        let driving = Driving { speed: speed * self.pace, turn_rate: 1.5 * self.pace.max(0.5) };
         match follow(path, &mut state.waypoint, base_pose2(env), *yaw, driving, *reverse) {
             None if env.world().bodies[env.robot().base].linvel().length() < 0.05 => Progress::Done,
             None => Progress::Act(self.hold(env)),

@@ -47,6 +47,15 @@ impl Task for TableCleanup {
         }
     }
 
+    /// The dishwasher variant chains the most: open the door, pull out the tray, fetch the bowl,
+    /// empty it, come back and put it in; it gets 100 s instead of 75 s.
+    fn horizon(&self) -> u32 {
+        match self.destination {
+            CleanupDestination::Dishwasher => 2000,
+            CleanupDestination::Sink => 1500,
+        }
+    }
+
     fn stages(&self) -> &'static [&'static str] {
         match self.destination {
             CleanupDestination::Dishwasher => {
