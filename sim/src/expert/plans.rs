@@ -21,7 +21,10 @@ const AT_TABLE: f32 = 0.38;
 const AT_TRASH_CAN: f32 = 0.45;
 /// Working at the sink.
 const AT_SINK: f32 = 0.34;
-/// Opening the dishwasher door and tray, and the dresser's drawers.
+/// Opening the dresser's drawers: far enough that the head camera keeps the staggered handles in
+/// view (the arm's target is kept in its field of view).
+const AT_DRAWERS: f32 = 0.75;
+/// Opening the dishwasher door.
 const AT_HANDLES: f32 = 0.65;
 /// Pulling out the tray, under the open door.
 const AT_TRAY_HANDLE: f32 = 0.58;
@@ -148,7 +151,7 @@ impl Plan {
             self.push(Skill::Grip { close: true, steps: 24 });
             self.push(Skill::Grip { close: false, steps: 8 });
         }
-        let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
+        let retry_from = self.push(Skill::Grip { close: false, steps: 20 });
         self.reach_rim(0.0, container);
         self.push(Skill::Grip { close: true, steps: 24 });
         self.push(Skill::Check {
@@ -173,11 +176,21 @@ impl Plan {
 
     /// Grasps a handle and retries a missed grasp.
     fn grasp_handle(&mut self, handle: &'static str, part: &'static str) {
-        let retry_from = self.push(Skill::Grip { close: false, steps: 2 });
-        // In from the front just above it, clear of the handles above and below, then down.
+        let retry_from = self.push(Skill::Grip { close: false, steps: 20 });
+        // Back out in front of the furniture at the height the hand is at, down in front of the
+        // handle, in just above it (clear of the handles above and below), then down onto it.
+        self.hand(
+            Box::new(move |env| {
+                let z = env.world().bodies[env.robot().gripper].translation().z;
+                let bar = env.scene().handle(handle)?.world_pose(env.world()).translation.z;
+                grasps::handle(env, handle, (z - bar).max(0.06), 0.12)
+            }),
+            0.04,
+            0.3,
+        );
         self.hand(Box::new(move |env| grasps::handle(env, handle, 0.06, 0.12)), 0.03, 0.3);
         self.hand(Box::new(move |env| grasps::handle(env, handle, 0.06, 0.0)), 0.02, 0.15);
-        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.0, 0.0)), 0.01, 0.08);
+        self.hand(Box::new(move |env| grasps::handle(env, handle, 0.0, 0.0)), 0.016, 0.08);
         self.push(Skill::Grip { close: true, steps: 24 });
         self.push(Skill::Check {
             condition: Box::new(move |env| holds(env, part)),
@@ -214,19 +227,10 @@ impl Plan {
             // The suboptimal operator pushes it back in and opens it again.
             self.drive(0.12, 0.3);
             self.grasp_handle(handle, part);
-            self.drive(PULL, 0.15);
-            self.drive(-PULL, 0.15);
+            self.drive(PULL * 0.8, 0.15);
+            self.drive(-PULL * 0.8, 0.15);
             self.release_handle();
         }
-    }
-
-    /// Pushes a pulled-out drawer back in, from where `release_handle` left the robot.
-    fn push_in(&mut self, part: &'static str) {
-        self.drive(0.12, 0.3);
-        self.grasp_handle(handle_name(part), part);
-        self.drive(PULL, 0.15);
-        self.release_handle();
-        self.drive(0.12, 0.3);
     }
 
     /// Opens the dishwasher door, standing at its handle: pulls it past its tipping point along
@@ -397,9 +401,11 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
             plan.place_bowl(table_spot);
         }
         TableSetup::FROM_DRESSER => {
-            plan.go_to(names::DRESSER, AT_HANDLES, centred);
+            plan.go_to(names::DRESSER, AT_DRAWERS, centred);
             let bowl = grasps::object(env, names::BOWL)?.translation;
-            for (drawer, _) in kitchen::DRAWERS {
+            // Searched from the bottom up, each drawer left open: an open drawer is then never
+            // under another open one, so the next handle and the bowl stay reachable from above.
+            for (drawer, _) in kitchen::DRAWERS.iter().rev() {
                 let holds_bowl = env.scene().region(&names::inside_of(drawer))?.contains(env.world(), bowl);
                 plan.pull_out(drawer);
                 if holds_bowl {
@@ -408,13 +414,13 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
                     plan.drive(-0.35, 0.25);
                     break;
                 }
-                plan.push_in(drawer);
+                plan.go_to(names::DRESSER, AT_DRAWERS, centred);
             }
             plan.go_to(names::TABLE, AT_TABLE, centred);
             plan.place_bowl(table_spot);
         }
         UnloadDishwasher::NAME => {
-            plan.go_to(names::DRESSER, AT_HANDLES, centred);
+            plan.go_to(names::DRESSER, AT_DRAWERS, centred);
             plan.pull_out(names::DRAWER_TOP);
             plan.go_to(names::DISHWASHER, AT_TRAY, bowl_from_dishwasher);
             plan.pick_bowl(Some(TRAY_INSIDE));

@@ -250,9 +250,11 @@ impl Executor {
             }
             Skill::Grip { close, steps } => {
                 self.grasp = *close;
-                // Closing is done once something is held (a check after it tells what).
+                // Closing is done once something is held (a check after it tells what), opening once
+                // the fingers are apart.
                 let holding = *close && env.controllers().gripper.attached.is_some();
-                if state.steps > *steps || (holding && state.steps > 2) {
+                let open = !*close && fingers_open(env);
+                if state.steps > *steps || (holding && state.steps > 2) || (open && state.steps > 1) {
                     return Progress::Done;
                 }
                 Progress::Act(self.hold(env))
@@ -313,4 +315,10 @@ fn near_default_pose(env: &Env, tolerance: f32) -> bool {
         .ik_joints()
         .zip(env.config().arm.default_pose)
         .all(|(j, q)| (crate::controllers::joint_position(multibody, j) - q).abs() <= tolerance)
+}
+
+/// Whether both fingers are (nearly) fully open.
+fn fingers_open(env: &Env) -> bool {
+    let multibody = crate::controllers::robot_multibody(env.world(), env.robot());
+    env.robot().fingers.iter().all(|f| crate::controllers::joint_position(multibody, f) > 0.045)
 }
