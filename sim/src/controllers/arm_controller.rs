@@ -45,7 +45,7 @@ impl Default for ArmConfig {
             workspace_half_xy: 0.5,
             workspace_z: [0.2, 1.5],
             fov_margin: 5f32.to_radians(),
-            max_lead: 0.1,
+            max_lead: 0.2,
             ik_gain: 2.0,
             reset_gain: 2.0,
             default_pose: [0.385, -1.06595, -0.22184, 1.53448, 1.46076, -0.84995, 1.36904, 1.90996],

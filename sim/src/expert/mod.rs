@@ -52,7 +52,7 @@ impl Expert {
             ExpertMode::Suboptimal => {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f_50b0_u64);
                 let noise = ChaCha8Rng::seed_from_u64(rng.random());
-                let pace = rng.random_range(0.55..0.8);
+                let pace = rng.random_range(0.85..0.97);
                 (Quirks::suboptimal(rng), Some(noise), pace)
             }
         };
@@ -78,7 +78,7 @@ impl Expert {
         if let Some(rng) = &mut self.noise {
             // Shaky hands: noise on the base and arm commands.
             for v in &mut raw[..8] {
-                *v += rng.random_range(-0.08..0.08);
+                *v += rng.random_range(-0.05..0.05);
             }
         }
         Action::new(raw).unwrap_or(Action::IDLE)

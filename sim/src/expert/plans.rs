@@ -78,8 +78,8 @@ impl Plan {
     }
 
     fn hesitate(&mut self) {
-        if self.quirks.chance(0.35) {
-            let steps = self.quirks.range(8.0, 30.0) as u32;
+        if self.quirks.chance(0.3) {
+            let steps = self.quirks.range(5.0, 20.0) as u32;
             self.push(Skill::Wait { steps });
         }
     }
@@ -105,7 +105,7 @@ impl Plan {
     /// Navigates to the staging pose in front of a landmark, then drives straight up to it.
     fn go_to(&mut self, landmark: &'static str, standoff: f32, lateral: fn(&Env) -> f32) {
         self.hesitate();
-        let via = self.quirks.chance(0.4).then(|| [self.quirks.range(-1.8, 1.8), self.quirks.range(0.5, 1.3)]);
+        let via = self.quirks.chance(0.3).then(|| [self.quirks.range(-1.8, 1.8), self.quirks.range(0.5, 1.3)]);
         let goal = move |standoff: f32| -> GoalFn {
             Box::new(move |env: &Env| Some(in_front_of(&grasps::landmark(env, landmark)?, standoff, lateral(env))))
         };

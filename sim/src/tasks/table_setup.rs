@@ -40,6 +40,15 @@ impl Task for TableSetup {
         }
     }
 
+    /// Searching the dresser may open all three drawers before the bowl turns up; that variant
+    /// gets 100 s instead of 75 s.
+    fn horizon(&self) -> u32 {
+        match self.source {
+            SetupSource::Dresser => 2000,
+            SetupSource::Dishwasher => 1500,
+        }
+    }
+
     fn stages(&self) -> &'static [&'static str] {
         match self.source {
             SetupSource::Dresser => &["a drawer open", "bowl drawer open", "bowl grasped", "bowl on table"],
