@@ -16,7 +16,12 @@ fn servo_to(env: &mut Env, target_world: Vector, grasp: bool, steps: u32) -> f32
     for _ in 0..steps {
         let base = base_pose(env);
         let target = base.inverse() * Pose::from_parts(target_world, down);
-        let (dp, dr) = arm_deltas_toward(&env.config().arm, &ee_in_base(env), &target, 0.05);
+        // Steer the controller's own target (not the lagging hand), so that it stops on the goal.
+        let current = match env.controllers().arm.target {
+            Some((p, q)) => Pose::from_parts(Vector::from(p), Rotation::from_array(q)),
+            None => ee_in_base(env),
+        };
+        let (dp, dr) = arm_deltas_toward(&env.config().arm, &current, &target, 0.05);
         env.step(&action([0.0; 2], dp, dr, grasp, false)).unwrap();
     }
     let ee = env.world().bodies[env.robot().gripper].translation();
@@ -31,7 +36,7 @@ fn grasp_lift_carry_and_drop_the_bowl() {
     let [radius, height] = LiftBowl::BOWL;
     // The wall segment nearest the robot, its top at table + bottom + wall height.
     let rim_top = LiftBowl::TABLE_HEIGHT + 0.01 + height;
-    let rim = Vector::new(start.x - radius + 0.004, start.y, rim_top);
+    let rim = Vector::new(start.x - radius + 0.004, start.y, rim_top + 0.02);
 
     let above = servo_to(&mut env, rim + Vector::new(0.0, 0.0, 0.15), false, 120);
     assert!(above < 0.02, "could not reach above the rim: {above:.3} m off");

@@ -5,9 +5,9 @@ use std::time::Instant;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
+use momart_sim::expert::{ExpertEpisode, ExpertMode, run_expert};
 use momart_sim::rapier3d::prelude::*;
 use momart_sim::render::{CameraIntrinsics, RgbdFrame};
-use momart_sim::expert::{ExpertEpisode, ExpertMode, run_expert};
 use momart_sim::{Action, Env, EnvConfig, Layout, MOMART_TASKS, ObservationSpec, TASKS, exercise_action};
 
 #[derive(Parser)]
@@ -237,7 +237,10 @@ fn experts(
     jobs: usize,
     verbose: bool,
 ) -> anyhow::Result<()> {
-    println!("{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}, {layout} layout, seeds {seeds:?})", "task", "success", "mean len", "max len", "wall s");
+    println!(
+        "{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}, {layout} layout, seeds {seeds:?})",
+        "task", "success", "mean len", "max len", "wall s"
+    );
     for task in tasks {
         let start = Instant::now();
         let next = std::sync::atomic::AtomicU64::new(seeds.start);

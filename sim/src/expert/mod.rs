@@ -50,7 +50,7 @@ impl Expert {
         let (quirks, noise, pace) = match mode {
             ExpertMode::Expert => (Quirks::none(), None, 1.0),
             ExpertMode::Suboptimal => {
-                let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f_50b0_u64);
+                let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x005e_ed0f_50b0_u64);
                 let noise = ChaCha8Rng::seed_from_u64(rng.random());
                 let pace = rng.random_range(0.85..0.97);
                 (Quirks::suboptimal(rng), Some(noise), pace)
@@ -108,7 +108,13 @@ impl Expert {
                 Progress::Act(action) => return action,
                 Progress::Done => {
                     let base = navigation::base_pose2(env);
-                    tracing::debug!(step = env.step_count(), skill = self.index, took = self.state.steps, ?base, "skill done");
+                    tracing::debug!(
+                        step = env.step_count(),
+                        skill = self.index,
+                        took = self.state.steps,
+                        ?base,
+                        "skill done"
+                    );
                     self.advance(self.index + 1)
                 }
                 Progress::Jump(to) => self.advance(to),

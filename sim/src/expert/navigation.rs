@@ -124,11 +124,19 @@ impl OccupancyGrid {
             &start,
             |&(i, j)| {
                 let mut next = Vec::with_capacity(8);
-                for (di, dj, cost) in
-                    [(1, 0, 10), (-1, 0, 10), (0, 1, 10), (0, -1, 10), (1, 1, 14), (1, -1, 14), (-1, 1, 14), (-1, -1, 14)]
-                {
+                for (di, dj, cost) in [
+                    (1, 0, 10),
+                    (-1, 0, 10),
+                    (0, 1, 10),
+                    (0, -1, 10),
+                    (1, 1, 14),
+                    (1, -1, 14),
+                    (-1, 1, 14),
+                    (-1, -1, 14),
+                ] {
                     let (ni, nj) = (i as i64 + di, j as i64 + dj);
-                    if ni >= 0 && nj >= 0 && ni < w && nj < h && !self.blocked[nj as usize * self.size[0] + ni as usize] {
+                    if ni >= 0 && nj >= 0 && ni < w && nj < h && !self.blocked[nj as usize * self.size[0] + ni as usize]
+                    {
                         next.push(((ni as usize, nj as usize), cost));
                     }
                 }

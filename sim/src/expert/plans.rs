@@ -118,7 +118,10 @@ impl Plan {
                 }
                 let base = *env.world().bodies[env.robot().base].position();
                 let forward = base.rotation * Vector::X;
-                Some(Pose::from_parts(base.transform_point(Vector::new(0.35, 0.0, 1.2)), grasps::pointing_down(forward)))
+                Some(Pose::from_parts(
+                    base.transform_point(Vector::new(0.35, 0.0, 1.2)),
+                    grasps::pointing_down(forward),
+                ))
             }),
             tolerance: 0.06,
             speed: 0.3,
@@ -268,7 +271,9 @@ impl Plan {
         self.push(Skill::WaitUntil {
             condition: Box::new(|env| {
                 env.scene().region(names::TRASH_CAN_INSIDE).is_some_and(|r| {
-                    env.scene().body(names::TRASH).is_some_and(|t| r.contains(env.world(), env.world().bodies[t].translation()))
+                    env.scene()
+                        .body(names::TRASH)
+                        .is_some_and(|t| r.contains(env.world(), env.world().bodies[t].translation()))
                 })
             }),
             steps: 40,

@@ -158,9 +158,9 @@ impl Executor {
                     let start = base_pose2(env);
                     let to = [goal[0], goal[1]];
                     let path = match via {
-                        Some(v) if grid.is_free(*v) => grid
-                            .plan([start[0], start[1]], *v)
-                            .and_then(|a| grid.plan(*v, to).map(|b| a.into_iter().chain(b.into_iter().skip(1)).collect())),
+                        Some(v) if grid.is_free(*v) => grid.plan([start[0], start[1]], *v).and_then(|a| {
+                            grid.plan(*v, to).map(|b| a.into_iter().chain(b.into_iter().skip(1)).collect())
+                        }),
                         _ => grid.plan([start[0], start[1]], to),
                     };
                     let Some(path) = path else {

@@ -287,7 +287,12 @@ pub fn trash_can(b: &mut SceneBuilder<'_>, pose: Pose) {
     ];
     let body = b.add(names::TRASH_CAN, RigidBodyBuilder::fixed().pose(pose), parts, 0.6, 0.0);
     // Up to 5 cm under the rim: what is held over the can is not in it.
-    b.region(names::TRASH_CAN_INSIDE, body, Pose::translation(0.0, 0.0, h * 0.45), Vector::new(hs - t, hs - t, h * 0.45));
+    b.region(
+        names::TRASH_CAN_INSIDE,
+        body,
+        Pose::translation(0.0, 0.0, h * 0.45),
+        Vector::new(hs - t, hs - t, h * 0.45),
+    );
     let front = pose.translation + Vector::new(0.0, hs, 0.0);
     b.landmark(
         names::TRASH_CAN,

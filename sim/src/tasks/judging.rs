@@ -50,7 +50,8 @@ impl TaskContext<'_> {
 
     /// Whether the trash lies in the trash can (not merely falling through it).
     pub fn trash_emptied(&self) -> bool {
-        let resting = self.scene.body(names::TRASH).is_some_and(|t| self.world.bodies[t].linvel().length() < AT_REST_SPEED);
+        let resting =
+            self.scene.body(names::TRASH).is_some_and(|t| self.world.bodies[t].linvel().length() < AT_REST_SPEED);
         resting && self.is_in(names::TRASH, names::TRASH_CAN_INSIDE)
     }
 }

@@ -1,0 +1,54 @@
+//! The scripted experts solve every task, in both kitchens, acting only through the 10-D action.
+//! (`momart-sim experts` measures them over many seeds; these are a few fixed ones.)
+#![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
+
+use momart_sim::expert::{ExpertMode, run_expert};
+use momart_sim::{Env, EnvConfig, Layout, ObservationSpec};
+
+fn solve(task: &str, layout: Layout, seed: u64, mode: ExpertMode) -> (momart_sim::expert::ExpertEpisode, u32) {
+    let mut config = EnvConfig::new(task);
+    config.layout = layout;
+    config.observe = ObservationSpec::PROPRIO_ONLY;
+    let mut env = Env::new(config, seed).unwrap();
+    let horizon = env.task().horizon();
+    let stages = env.task().stages().len();
+    let episode = run_expert(&mut env, mode, seed).unwrap();
+    if mode == ExpertMode::Expert {
+        assert!(episode.success, "{task} ({layout}, seed {seed}) not solved: {episode:?}");
+        assert_eq!(episode.stages.len(), stages, "{task}: every stage is reached: {:?}", episode.stages);
+    }
+    assert!(episode.steps <= horizon, "{task}: {} steps, horizon {horizon}", episode.steps);
+    (episode, horizon)
+}
+
+macro_rules! expert_solves {
+    ($($name:ident: $task:literal,)*) => {$(
+        #[test]
+        fn $name() {
+            solve($task, Layout::Standard, 1, ExpertMode::Expert);
+            solve($task, Layout::Shifted, 2, ExpertMode::Expert);
+        }
+    )*};
+}
+
+expert_solves! {
+    table_cleanup_to_dishwasher: "table-cleanup-to-dishwasher",
+    table_cleanup_to_sink: "table-cleanup-to-sink",
+    table_setup_from_dresser: "table-setup-from-dresser",
+    table_setup_from_dishwasher: "table-setup-from-dishwasher",
+    unload_dishwasher_to_dresser: "unload-dishwasher-to-dresser",
+}
+
+#[test]
+fn the_suboptimal_demonstrator_takes_longer_than_the_expert() {
+    let (expert, _) = solve("unload-dishwasher-to-dresser", Layout::Standard, 3, ExpertMode::Expert);
+    let (suboptimal, _) = solve("unload-dishwasher-to-dresser", Layout::Standard, 3, ExpertMode::Suboptimal);
+    assert!(suboptimal.steps > expert.steps, "suboptimal {} steps, expert {} steps", suboptimal.steps, expert.steps);
+}
+
+#[test]
+fn an_expert_episode_is_the_same_every_time() {
+    let a = solve("table-cleanup-to-sink", Layout::Standard, 4, ExpertMode::Suboptimal).0;
+    let b = solve("table-cleanup-to-sink", Layout::Standard, 4, ExpertMode::Suboptimal).0;
+    assert_eq!(a, b);
+}
