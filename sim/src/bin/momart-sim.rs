@@ -11,7 +11,7 @@ use momart_sim::render::{CameraIntrinsics, RgbdFrame};
 use momart_sim::{Action, Env, EnvConfig, Layout, MOMART_TASKS, ObservationSpec, TASKS, exercise_action};
 
 #[derive(Parser)]
-#[command(name = "momart-sim", version, about = "The momart simulator: snapshots and benchmarks")]
+#[command(name = "momart-sim", version, about = "The momart simulator: snapshots, benchmarks, scripted experts")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -22,7 +22,7 @@ enum Command {
     /// Write PNGs of the head and wrist RGB and depth and a third-person view.
     Snapshot {
         /// Task whose scene to show.
-        #[arg(long, default_value = "lift-bowl")]
+        #[arg(long, default_value = "table-cleanup-to-dishwasher")]
         task: String,
         /// Kitchen layout: standard or shifted.
         #[arg(long, default_value = "standard")]
