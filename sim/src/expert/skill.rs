@@ -218,7 +218,9 @@ impl Executor {
                     return Progress::Done;
                 }
                 if state.steps > *patience {
-                    if !required {
+                    // Close enough after trying is left to the checks that follow (a grasp that
+                    // missed is retried).
+                    if !required || (error < 2.5 * tolerance && angle < 0.15) {
                         return Progress::Done;
                     }
                     return Progress::Failed(format!(
