@@ -140,8 +140,17 @@ impl Plan {
     /// the side of the rim with room for the fingers in `container`.
     fn reach_rim(&mut self, miss: f32, container: Option<&'static str>) {
         let side = move |env: &Env| grasps::roomier_side(env, container);
-        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.12, miss, side(env))), 0.03, 0.3);
-        self.hand(Box::new(move |env| grasps::bowl_rim(env, 0.0, miss, side(env))), 0.01, 0.08);
+        // A deliberate miss need not get all the way: the grasp after it is what counts.
+        let required = miss == 0.0;
+        for (above, tolerance, speed) in [(0.12, 0.03, 0.3), (0.0, 0.01, 0.08)] {
+            self.push(Skill::Hand {
+                target: Box::new(move |env| grasps::bowl_rim(env, above, miss, side(env))),
+                tolerance,
+                speed,
+                patience: if required { 160 } else { 40 },
+                required,
+            });
+        }
     }
 
     /// Grasps the bowl by its rim and lifts it to the carrying pose, retrying a missed grasp.
