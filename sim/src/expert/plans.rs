@@ -140,9 +140,12 @@ impl Plan {
     /// the side of the rim with room for the fingers in `container`.
     fn reach_rim(&mut self, miss: f32, container: Option<&'static str>) {
         let side = move |env: &Env| grasps::roomier_side(env, container);
-        // A deliberate miss need not get all the way: the grasp after it is what counts.
+        // A deliberate miss need not get all the way: the grasp after it is what counts. The hand
+        // comes straight down from high above, so that it does not land on the drawer over the
+        // bowl's.
         let required = miss == 0.0;
-        for (above, tolerance, speed) in [(0.12, 0.03, 0.3), (0.0, 0.01, 0.08)] {
+        let high = if container.is_some() { 0.3 } else { 0.12 };
+        for (above, tolerance, speed) in [(high, 0.04, 0.3), (0.12, 0.03, 0.3), (0.0, 0.01, 0.08)] {
             self.push(Skill::Hand {
                 target: Box::new(move |env| grasps::bowl_rim(env, above, miss, side(env))),
                 tolerance,
