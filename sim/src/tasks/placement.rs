@@ -70,7 +70,7 @@ pub fn bowl_in_part(b: &mut SceneBuilder<'_>, region: &str, rng: &mut ChaCha8Rng
     };
     let margin = BOWL[0] + 0.02;
     // Region x runs from the back (-) to the front (+) of the part.
-    let x = rng.random_range((half.x * 0.1)..(half.x - margin));
+    let x = rng.random_range((half.x * 0.35)..(half.x - margin));
     let y = rng.random_range(-(half.y - margin)..(half.y - margin));
     let floor = local.transform_point(Vector::new(x, y, -half.z + 0.011));
     Pose::from_parts(floor, local.rotation * Rotation::from_rotation_z(rng.random_range(-PI..PI)))
