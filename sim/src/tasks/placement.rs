@@ -7,7 +7,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
-use crate::kitchen::{self, Layout, names};
+use crate::kitchen::{self, names};
 use crate::scene::SceneBuilder;
 
 /// Bowl outer radius and wall height (m).
@@ -30,11 +30,6 @@ pub fn trash_can_pose(rng: &mut ChaCha8Rng) -> [f32; 3] {
     let south = -kitchen::ROOM[1] * 0.5;
     let half = kitchen::TRASH_CAN[0] * 0.5;
     [rng.random_range(-2.3..2.0), south + half + rng.random_range(0.06..0.2), rng.random_range(-0.3..0.3)]
-}
-
-/// Builds the kitchen of `layout` with the trash can at `trash_can`.
-pub fn kitchen(b: &mut SceneBuilder<'_>, layout: Layout, trash_can: [f32; 3]) {
-    kitchen::build_kitchen(b, layout, trash_can);
 }
 
 /// A random bowl position on the table's north half, the side the robot works from (floor of the

@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
 use super::{Task, TaskContext, TaskSetup, placement};
-use crate::kitchen::{Layout, names};
+use crate::kitchen::{self, Layout, names};
 use crate::scene::SceneBuilder;
 
 /// Where the cleaned bowl goes.
@@ -67,7 +67,7 @@ impl Task for TableCleanup {
 
     fn build(&self, world: &mut PhysicsWorld, layout: Layout, rng: &mut ChaCha8Rng) -> TaskSetup {
         let mut b = SceneBuilder::new(world);
-        placement::kitchen(&mut b, layout, placement::trash_can_pose(rng));
+        kitchen::build_kitchen(&mut b, layout, placement::trash_can_pose(rng));
         let bowl = Pose::from_parts(
             placement::bowl_on_table(rng),
             Rotation::from_rotation_z(rng.random_range(-std::f32::consts::PI..std::f32::consts::PI)),

@@ -58,7 +58,7 @@ impl Task for TableSetup {
 
     fn build(&self, world: &mut PhysicsWorld, layout: Layout, rng: &mut ChaCha8Rng) -> TaskSetup {
         let mut b = SceneBuilder::new(world);
-        placement::kitchen(&mut b, layout, kitchen::TRASH_CAN_DEFAULT);
+        kitchen::build_kitchen(&mut b, layout, kitchen::TRASH_CAN_DEFAULT);
         let region = match self.source {
             SetupSource::Dresser => {
                 let drawer = kitchen::DRAWERS[rng.random_range(0..kitchen::DRAWERS.len())].0;

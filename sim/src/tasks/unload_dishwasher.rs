@@ -31,7 +31,7 @@ impl Task for UnloadDishwasher {
 
     fn build(&self, world: &mut PhysicsWorld, layout: Layout, rng: &mut ChaCha8Rng) -> TaskSetup {
         let mut b = SceneBuilder::new(world);
-        placement::kitchen(&mut b, layout, kitchen::TRASH_CAN_DEFAULT);
+        kitchen::build_kitchen(&mut b, layout, kitchen::TRASH_CAN_DEFAULT);
         for (part, opening) in [(names::DISHWASHER_DOOR, FRAC_PI_2), (names::DISHWASHER_TRAY, kitchen::TRAY_TRAVEL)] {
             let articulation = b.scene().articulation(part).cloned().expect("the kitchen has it");
             articulation.set_opening(b.world_mut(), opening);
