@@ -76,9 +76,11 @@ impl Expert {
     pub fn act(&mut self, env: &Env) -> Action {
         let mut raw = self.next(env);
         if let Some(rng) = &mut self.noise {
-            // Shaky hands: noise on the base and arm commands.
-            for v in &mut raw[..8] {
-                *v += rng.random_range(-0.05..0.05);
+            // Shaky hands: noise on the arm commands, and on the base while it is driven (a
+            // joystick let go of reads zero).
+            let driving = raw[..2].iter().any(|v| *v != 0.0);
+            for v in &mut raw[if driving { 0 } else { 2 }..8] {
+                *v += rng.random_range(-0.03..0.03);
             }
         }
         Action::new(raw).unwrap_or(Action::IDLE)

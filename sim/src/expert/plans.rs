@@ -367,11 +367,11 @@ fn top_drawer_spot(env: &Env) -> Option<Vector> {
     grasps::region_floor(env, &names::inside_of(names::DRAWER_TOP), 0.1, 0.0)
 }
 
-/// Above the basin, on the robot's side of its middle.
-fn sink_drop(env: &Env) -> Option<Vector> {
+/// Above the basin, on the robot's side of its middle, or `short` metres nearer the robot.
+fn sink_drop(env: &Env, short: f32) -> Option<Vector> {
     let basin = env.scene().region(names::SINK_BASIN)?.world_pose(env.world());
     let toward_robot = basin.rotation * Vector::X;
-    Some(basin.translation + toward_robot * 0.07 + Vector::Z * 0.2)
+    Some(basin.translation + toward_robot * (0.07 + short) + Vector::Z * 0.2)
 }
 
 /// Opens the dishwasher and pulls out its tray, starting anywhere.
@@ -403,7 +403,9 @@ pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
                 plan.place_bowl(tray_spot);
             } else {
                 plan.go_to(names::SINK, AT_SINK, centred);
-                plan.hand(Box::new(|env| grasps::hand_for_bowl_at(env, sink_drop(env)?)), 0.04, 0.3);
+                // The suboptimal operator now and then lets go too soon, short of the basin.
+                let short = if plan.quirks.chance(0.2) { plan.quirks.range(0.15, 0.25) } else { 0.0 };
+                plan.hand(Box::new(move |env| grasps::hand_for_bowl_at(env, sink_drop(env, short)?)), 0.04, 0.3);
                 plan.push(Skill::Grip { close: false, steps: 20 });
                 plan.hand(Box::new(|env| grasps::hand_moved(env, Vector::Z * 0.1)), 0.05, 0.3);
                 plan.push(Skill::Tuck);
