@@ -393,6 +393,11 @@ impl Env {
         &self.episode.controllers
     }
 
+    /// The seed of the last reset.
+    pub fn seed(&self) -> u64 {
+        self.episode.seed
+    }
+
     /// Steps since the reset.
     pub fn step_count(&self) -> u32 {
         self.episode.step

@@ -19,7 +19,9 @@
 
 mod action;
 pub mod controllers;
+pub mod dataset;
 mod env;
+pub mod episode;
 mod error;
 mod exercise;
 pub mod expert;

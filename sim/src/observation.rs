@@ -28,7 +28,7 @@ impl Default for ObservationSpec {
 }
 
 /// The robot's own state, as the paper's `proprio` and `proprio_nav` keys.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Proprioception {
     /// Head pan and tilt (rad).
     pub head_joints: [f32; 2],

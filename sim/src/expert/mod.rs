@@ -18,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::action::Action;
-use crate::env::Env;
+use crate::env::{Env, StepOutcome};
 use crate::error::{SimError, SimResult};
 use plans::{Plan, Quirks, plan_for};
 use skill::{Executor, Progress, SkillState};
@@ -163,14 +163,27 @@ pub struct ExpertEpisode {
     pub failure: Option<String>,
 }
 
-/// Runs an expert on a freshly reset env until success, the horizon, or the expert giving up.
+/// Runs the demonstrator in `env` from its current reset until the task is solved, the horizon
+/// is reached or the plan fails.
 pub fn run_expert(env: &mut Env, mode: ExpertMode, seed: u64) -> SimResult<ExpertEpisode> {
+    run_expert_observed(env, mode, seed, |_, _, _| Ok::<(), SimError>(()))
+}
+
+/// [`run_expert`], calling `on_step` after every step with the env, the action applied and the
+/// step's outcome (to record it); an error from `on_step` ends the run.
+pub fn run_expert_observed<E: From<SimError>>(
+    env: &mut Env,
+    mode: ExpertMode,
+    seed: u64,
+    mut on_step: impl FnMut(&Env, &Action, &StepOutcome) -> Result<(), E>,
+) -> Result<ExpertEpisode, E> {
     let mut expert = Expert::new(env, mode, seed)?;
     let horizon = env.task().horizon();
     let mut stages = Vec::new();
     loop {
         let action = expert.act(env);
         let outcome = env.step(&action)?;
+        on_step(env, &action, &outcome)?;
         stages.extend(outcome.new_stages.iter().copied());
         if outcome.success || outcome.step >= horizon || expert.failure().is_some() || expert.is_finished() {
             // A finished plan gets a few more steps for things to settle (a dropped bowl to land).
@@ -178,7 +191,9 @@ pub fn run_expert(env: &mut Env, mode: ExpertMode, seed: u64) -> SimResult<Exper
             let mut steps = outcome.step;
             if !success && expert.is_finished() {
                 for _ in 0..20 {
-                    let o = env.step(&expert.act(env))?;
+                    let action = expert.act(env);
+                    let o = env.step(&action)?;
+                    on_step(env, &action, &o)?;
                     stages.extend(o.new_stages.iter().copied());
                     steps = o.step;
                     if o.success || o.step >= horizon {

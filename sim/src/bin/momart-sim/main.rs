@@ -1,5 +1,7 @@
 //! `momart-sim`: the simulator's command line.
 
+mod datasets;
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -11,7 +13,11 @@ use momart_sim::render::{CameraIntrinsics, RgbdFrame};
 use momart_sim::{Action, Env, EnvConfig, Layout, MOMART_TASKS, ObservationSpec, TASKS, exercise_action};
 
 #[derive(Parser)]
-#[command(name = "momart-sim", version, about = "The momart simulator: snapshots, benchmarks, scripted experts")]
+#[command(
+    name = "momart-sim",
+    version,
+    about = "The momart simulator: snapshots, benchmarks, scripted experts, recorded datasets"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -85,6 +91,60 @@ enum Command {
         #[arg(long)]
         frames: Option<PathBuf>,
     },
+    /// Record scripted-demonstrator episodes into a dataset folder (resumable) and index it.
+    Collect {
+        /// Task name.
+        #[arg(long)]
+        task: String,
+        /// Kitchen layout: standard or shifted.
+        #[arg(long, default_value = "standard")]
+        layout: Layout,
+        /// Which demonstrator.
+        #[arg(long, value_enum, default_value = "expert")]
+        policy: datasets::Policy,
+        /// Episodes, one per seed from --first-seed.
+        #[arg(long)]
+        episodes: u64,
+        /// The first seed.
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
+        /// Dataset folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Worker threads (default: one per core).
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
+    /// Rebuild a dataset folder's index.json from its episodes.
+    Index {
+        /// Dataset folder.
+        dir: PathBuf,
+    },
+    /// Print an episode's metadata.
+    Info {
+        /// Episode file.
+        episode: PathBuf,
+    },
+    /// Replay a recorded episode in the simulator.
+    Replay {
+        /// Episode file.
+        episode: PathBuf,
+        /// Check every step's state against the recording.
+        #[arg(long)]
+        verify: bool,
+        /// Write the episode again with its camera observations re-rendered from the replay.
+        #[arg(long)]
+        render: Option<PathBuf>,
+        /// Camera size for --render, as WxH (default: the recorded size).
+        #[arg(long, value_parser = datasets::parse_size)]
+        size: Option<[u32; 2]>,
+    },
+    /// Turn crashed writers' .partial files into finished episodes marked recovered.
+    Recover {
+        /// The .partial files.
+        #[arg(required = true)]
+        partial: Vec<PathBuf>,
+    },
 }
 
 fn parse_seeds(s: &str) -> Result<std::ops::Range<u64>, String> {
@@ -125,10 +185,23 @@ fn main() -> anyhow::Result<()> {
         Command::Experts { task, layout, seeds, suboptimal, jobs, verbose, frames: None } => {
             let tasks: Vec<&str> = if task == "all" { MOMART_TASKS.to_vec() } else { vec![task.as_str()] };
             let mode = if suboptimal { ExpertMode::Suboptimal } else { ExpertMode::Expert };
-            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let jobs = jobs.unwrap_or_else(default_jobs);
             experts(&tasks, layout, seeds, mode, jobs, verbose)
         }
+        Command::Collect { task, layout, policy, episodes, first_seed, out, jobs } => {
+            datasets::collect(&task, layout, policy, episodes, first_seed, &out, jobs.unwrap_or_else(default_jobs))
+        }
+        Command::Index { dir } => datasets::index(&dir),
+        Command::Info { episode } => datasets::info(&episode),
+        Command::Replay { episode, verify, render, size } => {
+            datasets::replay(&episode, verify, render.as_deref(), size)
+        }
+        Command::Recover { partial } => datasets::recover(&partial),
     }
+}
+
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 fn snapshot(task: &str, layout: Layout, seed: u64, steps: u32, out: &Path) -> anyhow::Result<()> {

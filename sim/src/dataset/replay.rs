@@ -1,0 +1,133 @@
+//! Replays a recorded episode in the simulator: verifying that it is a deterministic trajectory,
+//! or re-rendering its observations (robomimic's states-to-observations pattern).
+
+use std::path::{Path, PathBuf};
+
+use super::DatasetResult;
+use crate::episode::{EpisodeData, EpisodeWriter};
+use crate::render::{CameraIntrinsics, RgbdFrame};
+use crate::{Action, Env, Observation, ObservationSpec, SimState, StepOutcome};
+
+/// Where a replay first left the recording.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Mismatch {
+    /// The step whose state differs.
+    pub step: u32,
+    /// What differs.
+    pub what: String,
+}
+
+/// What a replay found.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ReplayReport {
+    /// Actions re-applied.
+    pub steps: u32,
+    /// Per-step digests that matched the recorded ones.
+    pub digests_matched: u32,
+    /// Recorded full states that matched the replayed ones.
+    pub states_matched: u32,
+    /// The first difference, if any: the replay stops there.
+    pub mismatch: Option<Mismatch>,
+    /// The file written by a re-render.
+    pub rendered: Option<PathBuf>,
+}
+
+impl ReplayReport {
+    /// Whether every step matched.
+    pub fn verified(&self) -> bool {
+        self.mismatch.is_none()
+    }
+}
+
+/// Restores the episode's first state, re-applies every recorded action, and checks each step's
+/// state digest and every recorded full state against the replay.
+pub fn verify_replay(episode: &EpisodeData) -> DatasetResult<ReplayReport> {
+    replay(episode, ObservationSpec::PROPRIO_ONLY, |_, _, _| Ok(())).map(|(report, _)| report)
+}
+
+/// Replays the episode (verifying it as [`verify_replay`] does) and writes it again to `out` with
+/// its camera observations rendered at `camera` size from the replayed states.
+pub fn render_replay(episode: &EpisodeData, camera: CameraIntrinsics, out: &Path) -> DatasetResult<ReplayReport> {
+    let spec = ObservationSpec { cameras: false, laser: episode.scans.first().is_some() };
+    let mut writer: Option<EpisodeWriter> = None;
+    let mut success = false;
+    let render = |env: &mut Env, observation: &mut Observation| {
+        let bodies = &env.world().bodies;
+        let (head, wrist) = (env.robot().head_camera.world_pose(bodies), env.robot().wrist_camera.world_pose(bodies));
+        let mut frame = RgbdFrame::default();
+        env.render_view(&camera, head, &mut frame);
+        observation.head = std::mem::take(&mut frame);
+        env.render_view(&camera, wrist, &mut frame);
+        observation.wrist = frame;
+    };
+    let (mut report, env) = replay(episode, spec, |env, action, outcome| {
+        let writer = match &mut writer {
+            Some(w) => w,
+            None => {
+                // The first call is the restored start, before any action.
+                let mut first = env.observe();
+                render(env, &mut first);
+                writer.insert(EpisodeWriter::create(out, env, episode.metadata.header.source.clone(), &first)?)
+            }
+        };
+        if let (Some(action), Some(outcome)) = (action, outcome) {
+            let mut outcome = outcome.clone();
+            render(env, &mut outcome.observation);
+            success = outcome.success;
+            writer.record(env, action, None, &outcome)?;
+        }
+        Ok(())
+    })?;
+    if let Some(writer) = writer {
+        report.rendered = Some(writer.finish(&env, success)?);
+    }
+    Ok(report)
+}
+
+/// Replays `episode`, calling `on_step` once at the restored start and after every step; returns
+/// the env where the replay ended.
+fn replay(
+    episode: &EpisodeData,
+    observe: ObservationSpec,
+    mut on_step: impl FnMut(&mut Env, Option<&Action>, Option<&StepOutcome>) -> DatasetResult<()>,
+) -> DatasetResult<(ReplayReport, Env)> {
+    let header = &episode.metadata.header;
+    let mut config = header.env_config.clone();
+    config.observe = observe;
+    let mut env = Env::new(config.clone(), header.seed)?;
+    env.restore(&episode.state_at_or_before(0)?)?;
+    let mut check = Env::new(config, header.seed)?;
+    on_step(&mut env, None, None)?;
+    let mut report = ReplayReport { steps: 0, digests_matched: 0, states_matched: 0, mismatch: None, rendered: None };
+    let mut states = episode.states.iter().filter(|(s, _)| *s > 0).peekable();
+    for record in &episode.actions {
+        let action = Action::new(record.action)?;
+        let outcome = env.step(&action)?;
+        on_step(&mut env, Some(&action), Some(&outcome))?;
+        report.steps += 1;
+        let step = outcome.step;
+        let digest = env.digest();
+        if digest != record.digest {
+            report.mismatch = Some(Mismatch {
+                step,
+                what: format!("the state after the action of step {} differs from the recorded one", record.step),
+            });
+            break;
+        }
+        report.digests_matched += 1;
+        while states.peek().is_some_and(|(s, _)| *s < step) {
+            states.next();
+        }
+        if let Some((_, bytes)) = states.next_if(|(s, _)| *s == step) {
+            let recorded = SimState::from_bytes(bytes)?;
+            check.restore(&recorded)?;
+            if check.digest() != digest {
+                report.mismatch =
+                    Some(Mismatch { step, what: "the recorded full state differs from the replay".into() });
+                break;
+            }
+            report.states_matched += 1;
+        }
+    }
+    Ok((report, env))
+}

@@ -1,0 +1,195 @@
+//! The messages of an episode: the project's own (JSON, with a JSON Schema in the file) and their
+//! conversions to and from Foxglove's well-known schemas.
+
+use foxglove::schemas::{
+    CameraCalibration, FrameTransform, FrameTransforms, LaserScan, Quaternion, RawImage, Timestamp, Vector3,
+};
+use rapier3d::math::{Pose, Rotation};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::{step_time_ns, topics::frames};
+use crate::render::{CameraIntrinsics, RgbdFrame};
+use crate::{Env, LaserConfig, Proprioception, kitchen::names};
+
+/// The low-dimensional observations of one step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LowDimRecord {
+    /// Step (0 is the state after the reset).
+    pub step: u32,
+    /// Proprioception (the paper's `proprio` and `proprio_nav`).
+    pub proprio: Proprioception,
+    /// Base pose in the world: x, y (m), yaw (rad). Privileged: `gt_nav`.
+    pub base_pose: [f32; 3],
+    /// The bowl's position and quaternion (x, y, z, w) in the world, zeros where there is none.
+    /// Privileged: `object`.
+    pub object: [f32; 7],
+}
+
+impl LowDimRecord {
+    /// The env's low-dimensional state now.
+    pub fn of(env: &Env) -> Self {
+        let base = env.world().bodies[env.robot().base].position();
+        let forward = base.rotation * rapier3d::math::Vector::X;
+        let object = env.scene().body(names::BOWL).map_or([0.0; 7], |b| {
+            let p = env.world().bodies[b].position();
+            let [x, y, z] = p.translation.to_array();
+            let [qx, qy, qz, qw] = p.rotation.to_array();
+            [x, y, z, qx, qy, qz, qw]
+        });
+        Self {
+            step: env.step_count(),
+            proprio: env.proprioception(),
+            base_pose: [base.translation.x, base.translation.y, forward.y.atan2(forward.x)],
+            object,
+        }
+    }
+
+    /// robomimic's `gt_nav`: x, y, sin yaw, cos yaw.
+    pub fn gt_nav(&self) -> [f32; 4] {
+        let [x, y, yaw] = self.base_pose;
+        [x, y, yaw.sin(), yaw.cos()]
+    }
+}
+
+/// The action applied at a step, and the digest of the state it led to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ActionRecord {
+    /// The step it was applied at (leading to `step + 1`).
+    pub step: u32,
+    /// The 10-D action, as applied (clamped to [-1, 1]).
+    pub action: [f32; 10],
+    /// `Env::digest` after the step: replay checks every step against it.
+    pub digest: String,
+}
+
+/// A task stage, first reached at a step.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct StageRecord {
+    /// The step it was reached at.
+    pub step: u32,
+    /// The stage's name.
+    pub stage: String,
+}
+
+/// What the operator's phone sent for a step, exactly as received.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct OperatorInputRecord {
+    /// The step the input was applied at.
+    pub step: u32,
+    /// The raw message (phone pose, joystick, buttons).
+    pub input: serde_json::Value,
+}
+
+/// The JSON Schema of a record, as stored in the file.
+pub(crate) fn json_schema<T: JsonSchema>() -> Vec<u8> {
+    serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
+}
+
+pub(crate) fn timestamp(step: u32) -> Timestamp {
+    let ns = step_time_ns(step);
+    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+/// The colour half of a frame.
+pub(crate) fn rgb_image(frame: &RgbdFrame, frame_id: &str, step: u32) -> RawImage {
+    RawImage {
+        timestamp: Some(timestamp(step)),
+        frame_id: frame_id.to_owned(),
+        width: frame.width,
+        height: frame.height,
+        encoding: "rgb8".into(),
+        step: frame.width * 3,
+        data: frame.rgb.clone().into(),
+    }
+}
+
+/// The depth half of a frame, metres as little-endian f32.
+pub(crate) fn depth_image(frame: &RgbdFrame, frame_id: &str, step: u32) -> RawImage {
+    RawImage {
+        timestamp: Some(timestamp(step)),
+        frame_id: frame_id.to_owned(),
+        width: frame.width,
+        height: frame.height,
+        encoding: "32FC1".into(),
+        step: frame.width * 4,
+        data: frame.depth.iter().flat_map(|d| d.to_le_bytes()).collect::<Vec<u8>>().into(),
+    }
+}
+
+/// Colour pixels of a recorded `rgb8` image.
+pub fn decode_rgb(image: &RawImage) -> Result<Vec<u8>, String> {
+    let n = (image.width * image.height * 3) as usize;
+    if image.encoding != "rgb8" || image.data.len() != n {
+        return Err(format!("expected {n} bytes of rgb8, got {} of {}", image.data.len(), image.encoding));
+    }
+    Ok(image.data.to_vec())
+}
+
+/// Depth values of a recorded `32FC1` image.
+pub fn decode_depth(image: &RawImage) -> Result<Vec<f32>, String> {
+    let n = (image.width * image.height) as usize;
+    if image.encoding != "32FC1" || image.data.len() != n * 4 {
+        return Err(format!("expected {} bytes of 32FC1, got {} of {}", n * 4, image.data.len(), image.encoding));
+    }
+    Ok(image.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+}
+
+pub(crate) fn laser_scan(config: &LaserConfig, ranges: &[f32], step: u32) -> LaserScan {
+    LaserScan {
+        timestamp: Some(timestamp(step)),
+        frame_id: frames::BASE.into(),
+        pose: None,
+        start_angle: f64::from(config.bearing(0)),
+        end_angle: f64::from(config.bearing(config.rays.saturating_sub(1))),
+        ranges: ranges.iter().map(|r| f64::from(*r)).collect(),
+        intensities: Vec::new(),
+    }
+}
+
+/// The optical frame (x right, y down, z forward) of a camera whose link frame has x forward and
+/// z up.
+fn optical(pose: Pose) -> Pose {
+    Pose::from_parts(pose.translation, pose.rotation * Rotation::from_xyzw(-0.5, 0.5, -0.5, 0.5))
+}
+
+fn transform(parent: &str, child: &str, pose: Pose, step: u32) -> FrameTransform {
+    let t = pose.translation;
+    let q = pose.rotation;
+    FrameTransform {
+        timestamp: Some(timestamp(step)),
+        parent_frame_id: parent.into(),
+        child_frame_id: child.into(),
+        translation: Some(Vector3 { x: t.x.into(), y: t.y.into(), z: t.z.into() }),
+        rotation: Some(Quaternion { x: q.x.into(), y: q.y.into(), z: q.z.into(), w: q.w.into() }),
+    }
+}
+
+pub(crate) fn frame_transforms(env: &Env, step: u32) -> FrameTransforms {
+    let bodies = &env.world().bodies;
+    let base = *bodies[env.robot().base].position();
+    let in_base = |p: Pose| base.inverse() * optical(p);
+    FrameTransforms {
+        transforms: vec![
+            transform(frames::WORLD, frames::BASE, base, step),
+            transform(frames::BASE, frames::HEAD_CAMERA, in_base(env.robot().head_camera.world_pose(bodies)), step),
+            transform(frames::BASE, frames::WRIST_CAMERA, in_base(env.robot().wrist_camera.world_pose(bodies)), step),
+        ],
+    }
+}
+
+pub(crate) fn calibration(k: &CameraIntrinsics, frame_id: &str) -> CameraCalibration {
+    let f = f64::from(k.focal_px());
+    let (cx, cy) = (f64::from(k.width) / 2.0, f64::from(k.height) / 2.0);
+    CameraCalibration {
+        timestamp: Some(timestamp(0)),
+        frame_id: frame_id.into(),
+        width: k.width,
+        height: k.height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    }
+}
