@@ -70,6 +70,12 @@ pub struct EpisodeWriter {
     buffer: Vec<u8>,
 }
 
+impl std::fmt::Debug for EpisodeWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpisodeWriter").field("partial", &self.partial).field("steps", &self.steps).finish()
+    }
+}
+
 impl EpisodeWriter {
     /// Starts the episode `path` (a `.mcap` name) at the env's current state, whose observation
     /// is `observation` (its camera size may differ from the env's: a re-render). Refuses to touch

@@ -1,0 +1,355 @@
+//! Episode files: round trip, never overwritten, partial and damaged files refused by name, a
+//! killed writer recovered, collection resumed, replay verified.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use momart_sim::dataset::{self, CollectPlan, Collected};
+use momart_sim::episode::{
+    self, EpisodeError, EpisodeStatus, EpisodeWriter, LowDimRecord, Source, read_episode, recover_partial,
+};
+use momart_sim::expert::ExpertMode;
+use momart_sim::render::CameraIntrinsics;
+use momart_sim::{Env, EnvConfig, Layout, Observation, exercise_action};
+
+fn tempdir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temporary folder")
+}
+
+/// Records `steps` exercise steps of lift-bowl (every observation on), feeding operator input on
+/// even steps; returns what was recorded, as the env produced it.
+fn record_exercise(path: &Path, steps: u32) -> (Vec<Observation>, Vec<LowDimRecord>, Vec<[f32; 10]>, Vec<String>) {
+    let mut env = Env::new(EnvConfig::new("lift-bowl"), 3).expect("env");
+    let first = env.observe();
+    let source = Source::Teleop { operator: "op-7".into() };
+    let mut writer = EpisodeWriter::create(path, &env, source, &first).expect("writer");
+    let (mut observations, mut lowdim, mut actions, mut digests) =
+        (vec![first], vec![LowDimRecord::of(&env)], Vec::new(), Vec::new());
+    for i in 0..steps {
+        let action = exercise_action(i);
+        let outcome = env.step(&action).expect("step");
+        let input = serde_json::json!({ "joystick": [0.1 * i as f64, 0.0], "grasp": i % 4 == 0 });
+        writer.record(&env, &action, (i % 2 == 0).then_some(&input), &outcome).expect("record");
+        observations.push(outcome.observation);
+        lowdim.push(LowDimRecord::of(&env));
+        actions.push(*action.as_array());
+        digests.push(env.digest());
+    }
+    assert_eq!(writer.finish(&env, false).expect("finish"), path);
+    (observations, lowdim, actions, digests)
+}
+
+#[test]
+fn an_episode_reads_back_exactly_as_it_was_recorded() {
+    let dir = tempdir();
+    let path = dir.path().join("exercise.mcap");
+    let (observations, lowdim, actions, digests) = record_exercise(&path, 45);
+    assert!(!episode::partial_path(&path).exists(), "the partial name is gone once finished");
+
+    let data = read_episode(&path).expect("reads back");
+    let h = &data.metadata.header;
+    assert_eq!((h.task.as_str(), h.layout, h.seed), ("lift-bowl", Layout::Standard, 3));
+    assert_eq!(h.source, Source::Teleop { operator: "op-7".into() });
+    assert_eq!(h.format_version, episode::FORMAT_VERSION);
+    assert_eq!(h.env_config, EnvConfig::new("lift-bowl"));
+    let o = &data.metadata.outcome;
+    assert_eq!((o.status, o.success, o.steps), (EpisodeStatus::Finished, false, 45));
+    assert!((o.duration_s - 2.25).abs() < 1e-9);
+
+    assert_eq!(data.lowdim, lowdim);
+    assert_eq!(data.actions.iter().map(|a| a.action).collect::<Vec<_>>(), actions);
+    assert_eq!(data.actions.iter().map(|a| a.digest.clone()).collect::<Vec<_>>(), digests);
+    assert_eq!(data.head, observations.iter().map(|o| o.head.clone()).collect::<Vec<_>>());
+    assert_eq!(data.wrist, observations.iter().map(|o| o.wrist.clone()).collect::<Vec<_>>());
+    assert_eq!(data.scans, observations.iter().map(|o| o.scan.clone()).collect::<Vec<_>>());
+    assert_eq!(data.operator_inputs.len(), 23);
+    assert_eq!(data.operator_inputs[1].step, 2);
+    assert_eq!(data.operator_inputs[1].input["joystick"][0], 0.2);
+    // States at step 0, every 20 steps, and at the end.
+    assert_eq!(data.states.iter().map(|s| s.0).collect::<Vec<_>>(), [0, 20, 40, 45]);
+    let stats = &o.stats.0;
+    assert_eq!((stats["actions"].count, stats["proprio"].count, stats["scan"].count), (45, 46, 46));
+
+    // The Foxglove viewer needs the well-known schemas on the image, scan and transform channels.
+    let bytes = std::fs::read(&path).expect("read");
+    let summary = mcap::Summary::read(&bytes).expect("summary").expect("has a summary");
+    let schema_of: BTreeMap<String, (String, String)> = summary
+        .channels
+        .values()
+        .map(|c| {
+            let schema = c.schema.as_ref().map(|s| (s.name.clone(), s.encoding.clone())).unwrap_or_default();
+            (c.topic.clone(), schema)
+        })
+        .collect();
+    let protobuf = |name: &str| (name.to_owned(), "protobuf".to_owned());
+    assert_eq!(schema_of[episode::topics::HEAD_RGB], protobuf("foxglove.RawImage"));
+    assert_eq!(schema_of[episode::topics::WRIST_DEPTH], protobuf("foxglove.RawImage"));
+    assert_eq!(schema_of[episode::topics::SCAN], protobuf("foxglove.LaserScan"));
+    assert_eq!(schema_of[episode::topics::TF], protobuf("foxglove.FrameTransforms"));
+    assert_eq!(schema_of[episode::topics::HEAD_CALIBRATION], protobuf("foxglove.CameraCalibration"));
+    assert_eq!(schema_of[episode::topics::ACTION], ("momart.Action".to_owned(), "jsonschema".to_owned()));
+    let action_schema = summary.channels.values().find(|c| c.topic == episode::topics::ACTION).expect("action");
+    let schema: serde_json::Value =
+        serde_json::from_slice(&action_schema.schema.as_ref().expect("schema").data).expect("JSON Schema");
+    assert!(schema["properties"]["digest"].is_object(), "the stored schema describes the record: {schema}");
+}
+
+#[test]
+fn finished_episodes_are_never_overwritten_and_partial_ones_never_read() {
+    let dir = tempdir();
+    let path = dir.path().join("e.mcap");
+    let mut env = Env::new(EnvConfig::new("lift-bowl"), 1).expect("env");
+    let first = env.observe();
+    let mut writer = EpisodeWriter::create(&path, &env, Source::Expert, &first).expect("writer");
+    let outcome = env.step(&exercise_action(0)).expect("step");
+    writer.record(&env, &exercise_action(0), None, &outcome).expect("record");
+
+    // While it is being written only the partial name exists, and it is refused as partial.
+    let partial = episode::partial_path(&path);
+    assert!(partial.exists() && !path.exists());
+    let e = read_episode(&partial).expect_err("a partial file is not an episode");
+    assert!(matches!(e, EpisodeError::Partial { .. }), "{e}");
+    assert!(e.to_string().contains("e.mcap.partial") && e.to_string().contains("recover"), "{e}");
+    let again = EpisodeWriter::create(&path, &env, Source::Expert, &first).expect_err("a partial one exists");
+    assert!(again.to_string().contains("partial episode of this name exists"), "{again}");
+
+    // A step out of order is refused.
+    let e = writer.record(&env, &exercise_action(0), None, &outcome).expect_err("same step twice");
+    assert!(matches!(e, EpisodeError::Usage { .. }), "{e}");
+
+    writer.finish(&env, false).expect("finish");
+    let e = EpisodeWriter::create(&path, &env, Source::Expert, &first).expect_err("exists");
+    assert!(matches!(e, EpisodeError::Exists { .. }), "{e}");
+    assert_eq!(read_episode(&path).expect("still readable").actions.len(), 1);
+}
+
+#[test]
+fn an_unwritable_folder_is_reported_with_its_path() {
+    let dir = tempdir();
+    let not_a_folder = dir.path().join("file");
+    std::fs::write(&not_a_folder, b"x").expect("write");
+    let env = Env::new(EnvConfig::new("lift-bowl"), 1).expect("env");
+    let path = not_a_folder.join("e.mcap");
+    let e = EpisodeWriter::create(&path, &env, Source::Expert, &Observation::default()).expect_err("cannot create");
+    assert!(matches!(e, EpisodeError::Io { .. }), "{e}");
+    assert!(e.to_string().contains("e.mcap.partial"), "{e}");
+}
+
+#[test]
+fn truncated_foreign_newer_and_damaged_files_are_refused_by_name() {
+    let dir = tempdir();
+    let good = dir.path().join("good.mcap");
+    record_exercise(&good, 30);
+    let bytes = std::fs::read(&good).expect("read");
+
+    let truncated = dir.path().join("truncated.mcap");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).expect("write");
+    let e = read_episode(&truncated).expect_err("truncated");
+    assert!(matches!(e, EpisodeError::Truncated { .. }) && e.to_string().contains("truncated.mcap"), "{e}");
+
+    let foreign = dir.path().join("foreign.mcap");
+    std::fs::write(&foreign, b"PNG or anything else, not MCAP").expect("write");
+    let e = read_episode(&foreign).expect_err("foreign");
+    assert!(matches!(e, EpisodeError::Foreign { .. }) && e.to_string().contains("foreign.mcap"), "{e}");
+
+    let other_mcap = dir.path().join("other.mcap");
+    write_mcap(&other_mcap, &[]);
+    let e = read_episode(&other_mcap).expect_err("an MCAP file that is no episode");
+    assert!(matches!(e, EpisodeError::Foreign { .. }) && e.to_string().contains("momart.episode"), "{e}");
+
+    let newer = dir.path().join("newer.mcap");
+    write_mcap(&newer, &[("momart.episode", &[("format_version", "99")])]);
+    let e = read_episode(&newer).expect_err("newer");
+    assert!(matches!(e, EpisodeError::NewerFormat { found: 99, .. }) && e.to_string().contains("newer.mcap"), "{e}");
+
+    // A flipped byte inside a compressed chunk fails its CRC.
+    let damaged = dir.path().join("damaged.mcap");
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 3] ^= 0xff;
+    std::fs::write(&damaged, &flipped).expect("write");
+    let e = read_episode(&damaged).expect_err("damaged");
+    assert!(e.to_string().contains("damaged.mcap"), "{e}");
+
+    // The index lists such files instead of failing on them. It reads metadata only, so the
+    // damaged chunk is found when the episode itself is read.
+    let index = dataset::build_index(dir.path()).expect("index");
+    assert_eq!(index.summary.episodes, 2);
+    assert_eq!(index.summary.unreadable_files.len(), 4, "{:?}", index.summary.unreadable_files);
+}
+
+fn write_mcap(path: &Path, metadata: &[(&str, &[(&str, &str)])]) {
+    let file = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
+    let mut writer = mcap::Writer::new(file).expect("mcap");
+    for (name, entries) in metadata {
+        let metadata = entries.iter().map(|(k, v)| ((*k).to_owned(), (*v).to_owned())).collect();
+        writer.write_metadata(&mcap::records::Metadata { name: (*name).to_owned(), metadata }).expect("metadata");
+    }
+    writer.finish().expect("finish");
+}
+
+/// One recorded expert episode of the sink task, shared by the tests that need a real one.
+fn sink_episode() -> &'static Path {
+    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &DIR.get_or_init(|| {
+        let dir = tempdir();
+        let plan = CollectPlan {
+            task: "table-cleanup-to-sink".into(),
+            layout: Layout::Standard,
+            mode: ExpertMode::Expert,
+            seeds: 1..2,
+            out: dir.path().to_owned(),
+            jobs: 1,
+        };
+        let done = dataset::collect(&plan, &|_| {}).expect("collect");
+        let path = done[0].path.clone();
+        (dir, path)
+    })
+    .1
+}
+
+#[test]
+fn collecting_again_completes_a_dataset_without_touching_finished_episodes() {
+    let dir = tempdir();
+    let mut plan = CollectPlan {
+        task: "table-cleanup-to-sink".into(),
+        layout: Layout::Shifted,
+        mode: ExpertMode::Expert,
+        seeds: 2..3,
+        out: dir.path().to_owned(),
+        jobs: 2,
+    };
+    let first = dataset::collect(&plan, &|_| {}).expect("collect");
+    assert!(matches!(first[0].collected, Collected::Recorded { success: true, .. }), "{first:?}");
+    let modified = std::fs::metadata(&first[0].path).and_then(|m| m.modified()).expect("mtime");
+
+    // A crashed run's partial file for the next seed is recorded afresh.
+    let stale = dataset::episode_file_name("table-cleanup-to-sink", Layout::Shifted, ExpertMode::Expert, 3);
+    std::fs::write(episode::partial_path(&dir.path().join(&stale)), b"half an episode").expect("write");
+    plan.seeds = 2..4;
+    let second = dataset::collect(&plan, &|_| {}).expect("collect again");
+    assert_eq!(second[0].collected, Collected::Skipped);
+    assert!(matches!(second[1].collected, Collected::Recorded { .. }), "{second:?}");
+    assert_eq!(std::fs::metadata(&first[0].path).and_then(|m| m.modified()).expect("mtime"), modified);
+
+    let index = dataset::build_index(dir.path()).expect("index");
+    assert_eq!((index.summary.episodes, index.summary.successes), (2, 2));
+    assert!(index.summary.partial_files.is_empty());
+    let data = read_episode(&second[1].path).expect("read");
+    assert_eq!(
+        data.stages.iter().map(|s| s.stage.as_str()).collect::<Vec<_>>(),
+        ["bowl grasped", "trash emptied", "bowl in sink"]
+    );
+    let steps: u64 = index.episodes.iter().map(|e| u64::from(e.steps)).sum();
+    assert_eq!(index.summary.total_steps, steps);
+    assert_eq!(index.stats["actions"].count, steps);
+    assert!(index.stats["actions"].min.iter().all(|v| *v >= -1.0));
+}
+
+#[test]
+fn replay_verifies_a_recording_and_catches_an_altered_action() {
+    let path = sink_episode();
+    let data = read_episode(path).expect("read");
+    let report = dataset::verify_replay(&data).expect("replay");
+    assert!(report.verified(), "{report:?}");
+    assert_eq!(report.digests_matched as usize, data.steps());
+    assert_eq!(report.states_matched as usize, data.states.len() - 1);
+
+    let mut altered = data.clone();
+    altered.actions[100].action[0] = (altered.actions[100].action[0] + 0.5).min(1.0) - 0.25;
+    let report = dataset::verify_replay(&altered).expect("replay");
+    assert_eq!(report.mismatch.as_ref().map(|m| m.step), Some(101), "{report:?}");
+
+    // Altered on disk, too: the same check through the file.
+    let dir = tempdir();
+    let copy = dir.path().join("altered.mcap");
+    rewrite_with_altered_action(path, &copy, 100);
+    let report = dataset::verify_replay(&read_episode(&copy).expect("read")).expect("replay");
+    assert_eq!(report.mismatch.map(|m| m.step), Some(101));
+}
+
+/// Copies an episode record by record, nudging the action of one step.
+fn rewrite_with_altered_action(from: &Path, to: &Path, step: u32) {
+    let bytes = std::fs::read(from).expect("read");
+    let file = std::io::BufWriter::new(std::fs::File::create(to).expect("create"));
+    let mut writer = mcap::Writer::new(file).expect("mcap");
+    for record in mcap::read::LinearReader::new(&bytes).expect("records") {
+        if let Ok(mcap::records::Record::Metadata(m)) = record {
+            writer.write_metadata(&m).expect("metadata");
+        }
+    }
+    for message in mcap::MessageStream::new(&bytes).expect("messages") {
+        let mut message = message.expect("message");
+        if message.channel.topic == episode::topics::ACTION {
+            let mut record: episode::ActionRecord = serde_json::from_slice(&message.data).expect("json");
+            if record.step == step {
+                record.action[1] = -record.action[1] + 0.3;
+                message.data = serde_json::to_vec(&record).expect("json").into();
+            }
+        }
+        writer.write(&message).expect("write");
+    }
+    writer.finish().expect("finish");
+}
+
+#[test]
+fn a_replay_re_renders_observations_at_another_size() {
+    let dir = tempdir();
+    let source = dir.path().join("source.mcap");
+    record_exercise(&source, 25);
+    let data = read_episode(&source).expect("read");
+    let out = dir.path().join("small.mcap");
+    let camera = CameraIntrinsics { width: 60, height: 45, ..data.metadata.header.env_config.camera };
+    let report = dataset::render_replay(&data, camera, &out).expect("render");
+    assert!(report.verified(), "{report:?}");
+    let small = read_episode(&out).expect("read");
+    assert_eq!(small.head.len(), 26);
+    assert_eq!((small.head[0].width, small.head[0].height), (60, 45));
+    assert_eq!(small.metadata.header.camera_size, [60, 45]);
+    assert_eq!(small.actions, data.actions);
+    assert_eq!(small.lowdim, data.lowdim);
+    assert_eq!(small.scans, data.scans);
+}
+
+#[test]
+fn a_killed_writer_leaves_a_partial_file_that_recover_restores() {
+    let dir = tempdir();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_momart-sim"))
+        .args(["collect", "--task", "table-cleanup-to-dishwasher", "--episodes", "1", "--jobs", "1", "--out"])
+        .arg(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn momart-sim");
+    let name = dataset::episode_file_name("table-cleanup-to-dishwasher", Layout::Standard, ExpertMode::Expert, 0);
+    let path = dir.path().join(name);
+    let partial = episode::partial_path(&path);
+    // Kill it once a few seconds of the episode are on disk.
+    let started = std::time::Instant::now();
+    while std::fs::metadata(&partial).map_or(0, |m| m.len()) < 8_000_000 {
+        assert!(started.elapsed().as_secs() < 300, "the writer never got going");
+        assert!(child.try_wait().expect("wait").is_none(), "the writer ended before it was killed");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().expect("kill -9");
+    child.wait().expect("reap");
+
+    assert!(!path.exists(), "no finished file after a crash");
+    let e = read_episode(&partial).expect_err("partial");
+    assert!(matches!(e, EpisodeError::Partial { .. }), "{e}");
+    let index = dataset::build_index(dir.path()).expect("index");
+    assert_eq!(index.summary.episodes, 0);
+    assert_eq!(index.summary.partial_files.len(), 1);
+
+    let recovery = recover_partial(&partial).expect("recover");
+    assert_eq!(recovery.path, path);
+    assert!(recovery.steps >= 20, "{recovery:?}");
+    assert!(!partial.exists());
+    let data = read_episode(&path).expect("the recovered episode reads");
+    let o = &data.metadata.outcome;
+    assert_eq!((o.status, o.success, o.steps), (EpisodeStatus::Recovered, false, recovery.steps));
+    // What was recovered is still a verified trajectory.
+    assert!(dataset::verify_replay(&data).expect("replay").verified());
+    let e = recover_partial(&partial).expect_err("nothing left to recover");
+    assert!(matches!(e, EpisodeError::Exists { .. }), "{e}");
+}
