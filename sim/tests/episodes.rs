@@ -353,3 +353,69 @@ fn a_killed_writer_leaves_a_partial_file_that_recover_restores() {
     let e = recover_partial(&partial).expect_err("nothing left to recover");
     assert!(matches!(e, EpisodeError::Exists { .. }), "{e}");
 }
+
+/// Checks an exported file with h5py: robomimic's reader, not the code that wrote it.
+const H5PY_CHECK: &str = r#"
+import json, sys
+import h5py, numpy as np
+f = h5py.File(sys.argv[1], "r")
+data = f["data"]
+demos = sorted(data.keys())
+assert demos == ["demo_0"], demos
+env_args = json.loads(data.attrs["env_args"])
+assert env_args["env_name"] == "table-cleanup-to-sink" and env_args["type"] == 3, env_args
+demo = data["demo_0"]
+n = int(demo.attrs["num_samples"])
+assert int(data.attrs["total"]) == n
+assert demo["actions"].shape == (n, 10) and demo["actions"].dtype == np.float32
+a = demo["actions"][:]
+assert a.min() >= -1.0 and a.max() <= 1.0
+assert demo["rewards"].shape == (n,) and demo["rewards"][-1] == 1.0 and demo["dones"][-1] == 1
+shapes = {"rgb": (90, 120, 3), "rgb_wrist": (90, 120, 3), "depth": (90, 120, 1), "depth_wrist": (90, 120, 1),
+          "scan": (100,), "proprio": (10,), "proprio_nav": (2,), "gt_nav": (4,), "object": (7,)}
+for group in ("obs", "next_obs"):
+    assert sorted(demo[group].keys()) == sorted(shapes), sorted(demo[group].keys())
+    for key, shape in shapes.items():
+        d = demo[group][key]
+        assert d.shape == (n,) + shape, (group, key, d.shape)
+        assert d.dtype == (np.uint8 if key.startswith("rgb") else np.float32), (key, d.dtype)
+depth = demo["obs/depth"][:]
+assert depth.min() >= 0.0 and depth.max() <= 1.0
+assert np.array_equal(demo["obs/rgb"][1:], demo["next_obs/rgb"][:-1])
+assert np.array_equal(demo["obs/proprio"][1:], demo["next_obs/proprio"][:-1])
+assert [m.decode() for m in f["mask/train"][:]] == ["demo_0"] and len(f["mask/valid"]) == 0
+print("ok", n)
+"#;
+
+#[test]
+fn the_robomimic_export_has_the_documented_layout() {
+    let episode = sink_episode();
+    let data = read_episode(episode).expect("read");
+    let dir = tempdir();
+    let out = dir.path().join("dataset.hdf5");
+    let options = dataset::RobomimicOptions::default();
+    let export = dataset::export_robomimic(episode.parent().expect("folder"), &out, &options).expect("export");
+    assert_eq!((export.demos, export.samples), (1, data.actions.len() as u64));
+
+    let file = hdf5_pure::File::open(&out).expect("an HDF5 file");
+    let rgb = file.dataset("data/demo_0/obs/rgb").expect("rgb");
+    assert_eq!(rgb.shape().expect("shape"), [data.actions.len() as u64, 90, 120, 3]);
+    assert_eq!(rgb.read_u8().expect("pixels")[..90 * 120 * 3], data.head[0].rgb[..]);
+
+    let check = std::process::Command::new("python3").arg("-c").arg(H5PY_CHECK).arg(&out).output();
+    let h5py_missing = match &check {
+        Ok(o) => String::from_utf8_lossy(&o.stderr).contains("No module named 'h5py'"),
+        Err(_) => true,
+    };
+    if h5py_missing && std::env::var_os("MOMART_REQUIRE_H5PY").is_none() {
+        eprintln!("h5py is not installed: the independent check of the export was skipped (CI installs it)");
+        return;
+    }
+    let check = check.expect("python3 runs");
+    assert!(
+        check.status.success(),
+        "h5py rejects the export: {}{}",
+        String::from_utf8_lossy(&check.stdout),
+        String::from_utf8_lossy(&check.stderr)
+    );
+}

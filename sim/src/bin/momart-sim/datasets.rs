@@ -20,6 +20,31 @@ pub enum Policy {
     Suboptimal,
 }
 
+/// Formats `export` writes.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// robomimic's HDF5 layout with the MoMaRT observation keys.
+    Robomimic,
+}
+
+pub fn export_robomimic(dir: &Path, out: &Path, include_failures: bool) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let options = dataset::RobomimicOptions { successful_only: !include_failures, ..Default::default() };
+    let export = dataset::export_robomimic(dir, out, &options)?;
+    let bytes = std::fs::metadata(&export.path).map_or(0, |m| m.len());
+    println!(
+        "{}: {} demos, {} samples ({} train, {} valid), {:.1} MB, in {:.1} s",
+        export.path.display(),
+        export.demos,
+        export.samples,
+        export.train.len(),
+        export.valid.len(),
+        bytes as f64 / 1e6,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 pub fn collect(
     task: &str,
     layout: Layout,

@@ -139,6 +139,19 @@ enum Command {
         #[arg(long, value_parser = datasets::parse_size)]
         size: Option<[u32; 2]>,
     },
+    /// Export a dataset folder for another trainer.
+    Export {
+        /// Target format.
+        #[arg(long, value_enum, default_value = "robomimic")]
+        format: datasets::ExportFormat,
+        /// Include episodes that did not solve the task.
+        #[arg(long)]
+        include_failures: bool,
+        /// Dataset folder.
+        dir: PathBuf,
+        /// Output file (robomimic: .hdf5).
+        out: PathBuf,
+    },
     /// Turn crashed writers' .partial files into finished episodes marked recovered.
     Recover {
         /// The .partial files.
@@ -197,6 +210,9 @@ fn main() -> anyhow::Result<()> {
             datasets::replay(&episode, verify, render.as_deref(), size)
         }
         Command::Recover { partial } => datasets::recover(&partial),
+        Command::Export { format: datasets::ExportFormat::Robomimic, include_failures, dir, out } => {
+            datasets::export_robomimic(&dir, &out, include_failures)
+        }
     }
 }
 
