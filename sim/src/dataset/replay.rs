@@ -48,7 +48,7 @@ pub fn verify_replay(episode: &EpisodeData) -> DatasetResult<ReplayReport> {
 /// Replays the episode (verifying it as [`verify_replay`] does) and writes it again to `out` with
 /// its camera observations rendered at `camera` size from the replayed states.
 pub fn render_replay(episode: &EpisodeData, camera: CameraIntrinsics, out: &Path) -> DatasetResult<ReplayReport> {
-    let spec = ObservationSpec { cameras: false, laser: episode.scans.first().is_some() };
+    let spec = ObservationSpec { cameras: false, laser: !episode.scans.is_empty() };
     let mut writer: Option<EpisodeWriter> = None;
     let mut success = false;
     let render = |env: &mut Env, observation: &mut Observation| {

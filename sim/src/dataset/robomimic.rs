@@ -18,7 +18,7 @@ pub const DEPTH_RANGE_M: f32 = 5.0;
 
 /// Images are stored one frame per chunk, deflated (every HDF5 reader has zlib; the rendered
 /// kitchen's flat colours compress well).
-const DEFLATE_LEVEL: u32 = 4;
+const DEFLATE_LEVEL: u32 = 1;
 
 /// robomimic's environment type of the MoMaRT (iGibson) datasets, `EnvType.IG_MOMART_TYPE`.
 pub const ROBOMIMIC_ENV_TYPE: i64 = 3;
@@ -28,7 +28,8 @@ pub const ROBOMIMIC_ENV_TYPE: i64 = 3;
 pub struct RobomimicOptions {
     /// Leave out episodes that did not solve the task (the paper trains on successes only).
     pub successful_only: bool,
-    /// Every `valid_every`-th demo goes to the `valid` mask, the rest to `train`.
+    /// Every `valid_every`-th demo goes to the `valid` mask (the last one where there are fewer),
+    /// the rest to `train`.
     pub valid_every: usize,
 }
 
@@ -93,7 +94,9 @@ pub fn export_robomimic(dir: &Path, out: &Path, options: &RobomimicOptions) -> D
         write_demo(&file, &name, &episode).map_err(h5)?;
         file.commit().map_err(h5)?;
         samples += episode.actions.len() as u64;
-        if (i + 1) % options.valid_every.max(1) == 0 {
+        // Every `valid_every`-th demo validates; with fewer, the last one does (when there are two).
+        let last_of_few = i + 1 == episodes.len() && valid.is_empty() && episodes.len() >= 2;
+        if (i + 1) % options.valid_every.max(1) == 0 || last_of_few {
             valid.push(name)
         } else {
             train.push(name)
@@ -163,6 +166,9 @@ fn write_demo(file: &File, name: &str, episode: &EpisodeData) -> Result<(), hdf5
     Ok(())
 }
 
+/// A low-dimensional observation key: its name, width, and how to read it off a record.
+type LowDimKey = (&'static str, usize, fn(&crate::episode::LowDimRecord) -> Vec<f32>);
+
 fn write_observations(
     group: &hdf5_pure::Group,
     e: &EpisodeData,
@@ -191,7 +197,7 @@ fn write_observations(
         b.with_f32_data(&scan).with_shape(&[n, rays]);
     })?;
     let lowdim = &e.lowdim[steps];
-    let keys: [(&str, usize, fn(&crate::episode::LowDimRecord) -> Vec<f32>); 4] = [
+    let keys: [LowDimKey; 4] = [
         ("proprio", 10, |o| o.proprio.proprio_vector().to_vec()),
         ("proprio_nav", 2, |o| o.proprio.base_velocity.to_vec()),
         ("gt_nav", 4, |o| o.gt_nav().to_vec()),

@@ -170,7 +170,7 @@ impl EpisodeWriter {
             self.json(c.stage, outcome.step, &StageRecord { step: outcome.step, stage: (*stage).to_owned() })?;
         }
         self.observation(env, &outcome.observation)?;
-        if outcome.step % self.header.state_stride.max(1) == 0 {
+        if outcome.step.is_multiple_of(self.header.state_stride.max(1)) {
             self.state(env)?;
         }
         Ok(())
