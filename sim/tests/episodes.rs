@@ -419,3 +419,27 @@ fn the_robomimic_export_has_the_documented_layout() {
         String::from_utf8_lossy(&check.stderr)
     );
 }
+
+#[test]
+fn a_full_disk_is_reported_with_the_file_not_a_panic() {
+    // A 2 MB file-size limit (with SIGXFSZ ignored, as for a full disk the write fails with an
+    // error): the writer must say which file it could not write, and leave no finished episode.
+    let dir = tempdir();
+    let output = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(r#"ulimit -f 2048; trap '' XFSZ; exec "$0" collect --task table-cleanup-to-sink --episodes 1 --jobs 1 --out "$1""#)
+        .arg(env!("CARGO_BIN_EXE_momart-sim"))
+        .arg(dir.path())
+        .output()
+        .expect("run momart-sim");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "it cannot have succeeded: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains("cannot write") && stderr.contains(".mcap.partial"), "{stderr}");
+    let finished = std::fs::read_dir(dir.path())
+        .expect("list")
+        .filter_map(Result::ok)
+        .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+        .count();
+    assert_eq!(finished, 0);
+}
