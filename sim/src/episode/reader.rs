@@ -4,7 +4,8 @@ use std::path::{Path, PathBuf};
 
 use foxglove::Decode;
 use foxglove::schemas::{LaserScan, RawImage};
-use mcap::read::{MessageStream, Options, Summary};
+use mcap::read::{LinearReader, MessageStream, Options, Summary};
+use mcap::records::Record;
 
 use super::messages::{ActionRecord, LowDimRecord, OperatorInputRecord, StageRecord, decode_depth, decode_rgb};
 use super::metadata::{EpisodeHeader, EpisodeMetadata, EpisodeOutcome};
@@ -67,32 +68,44 @@ impl EpisodeData {
     }
 }
 
-/// The bytes of a finished episode file, and its metadata, after every check short of decoding
-/// the messages.
-fn open(path: &Path) -> EpisodeResult<(Vec<u8>, EpisodeMetadata)> {
+/// The metadata of a finished episode file, after every check short of decoding its messages.
+/// Reads only the file's ends, its summary and its two metadata records, so that indexing a
+/// dataset does not read every image.
+fn open(path: &Path) -> EpisodeResult<EpisodeMetadata> {
+    use std::io::{Read, Seek, SeekFrom};
     if path.as_os_str().to_string_lossy().ends_with(PARTIAL_SUFFIX) {
         return Err(EpisodeError::Partial { path: path.to_owned() });
     }
-    let bytes = std::fs::read(path).map_err(|e| EpisodeError::io(path, "cannot read", e))?;
-    if !bytes.starts_with(mcap::MAGIC) {
+    let read_error = |e| EpisodeError::io(path, "cannot read", e);
+    let mut file = std::fs::File::open(path).map_err(read_error)?;
+    let len = file.metadata().map_err(read_error)?.len();
+    let magic = mcap::MAGIC.len() as u64;
+    let mut head = vec![0; magic.min(len) as usize];
+    file.read_exact(&mut head).map_err(read_error)?;
+    if head != mcap::MAGIC {
         return Err(EpisodeError::Foreign { path: path.to_owned(), reason: "it is not an MCAP file".into() });
     }
-    if !bytes.ends_with(mcap::MAGIC) {
+    let mut tail = vec![0; magic as usize];
+    file.seek(SeekFrom::End(-(magic as i64))).map_err(read_error)?;
+    file.read_exact(&mut tail).map_err(read_error)?;
+    if len < 2 * magic || tail != mcap::MAGIC {
         return Err(EpisodeError::Truncated { path: path.to_owned(), reason: "it has no footer".into() });
     }
-    let summary = match Summary::read(&bytes) {
-        Ok(Some(summary)) => summary,
-        Ok(None) => {
-            return Err(EpisodeError::Truncated { path: path.to_owned(), reason: "it has no summary".into() });
-        }
-        Err(e) => {
-            return Err(EpisodeError::Truncated { path: path.to_owned(), reason: format!("its summary: {e}") });
-        }
-    };
-    let record = |name: &str| -> EpisodeResult<Option<std::collections::BTreeMap<String, String>>> {
+    let summary = read_summary(&mut file, len).map_err(|e| match e {
+        SummaryError::Io(e) => read_error(e),
+        SummaryError::Mcap(e) => EpisodeError::Truncated { path: path.to_owned(), reason: format!("its summary: {e}") },
+        SummaryError::Missing => EpisodeError::Truncated { path: path.to_owned(), reason: "it has no summary".into() },
+    })?;
+    let mut record = |name: &str| -> EpisodeResult<Option<std::collections::BTreeMap<String, String>>> {
         let Some(index) = summary.metadata_indexes.iter().find(|m| m.name == name) else { return Ok(None) };
-        let metadata = mcap::read::metadata(&bytes, index).map_err(|e| EpisodeError::corrupt(path, e.to_string()))?;
-        Ok(Some(metadata.metadata))
+        let mut bytes = vec![0; index.length as usize];
+        file.seek(SeekFrom::Start(index.offset)).map_err(read_error)?;
+        file.read_exact(&mut bytes).map_err(read_error)?;
+        match LinearReader::sans_magic(&bytes).next() {
+            Some(Ok(Record::Metadata(m))) => Ok(Some(m.metadata)),
+            Some(Err(e)) => Err(EpisodeError::corrupt(path, format!("its `{name}` metadata: {e}"))),
+            _ => Err(EpisodeError::corrupt(path, format!("its `{name}` metadata index points elsewhere"))),
+        }
     };
     let Some(header) = record(topics::HEADER_METADATA)? else {
         return Err(EpisodeError::Foreign {
@@ -112,17 +125,49 @@ fn open(path: &Path) -> EpisodeResult<(Vec<u8>, EpisodeMetadata)> {
         });
     };
     let outcome = EpisodeOutcome::from_map(&outcome).map_err(|reason| EpisodeError::corrupt(path, reason))?;
-    Ok((bytes, EpisodeMetadata { header, outcome }))
+    Ok(EpisodeMetadata { header, outcome })
+}
+
+enum SummaryError {
+    Io(std::io::Error),
+    Mcap(mcap::McapError),
+    Missing,
+}
+
+/// The summary section, read by seeking in the file (the `mcap` crate's sans-io reader).
+fn read_summary(file: &mut std::fs::File, len: u64) -> Result<Summary, SummaryError> {
+    use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+    use std::io::{Read, Seek};
+    let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(len));
+    while let Some(event) = reader.next_event() {
+        match event.map_err(SummaryError::Mcap)? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let read = file.read(reader.insert(n)).map_err(SummaryError::Io)?;
+                reader.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = file.seek(to).map_err(SummaryError::Io)?;
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    reader.finish().ok_or(SummaryError::Missing)
+}
+
+/// The whole file, for decoding its messages.
+fn read_bytes(path: &Path) -> EpisodeResult<Vec<u8>> {
+    std::fs::read(path).map_err(|e| EpisodeError::io(path, "cannot read", e))
 }
 
 /// An episode's metadata, checked as [`read_episode`] checks it, without decoding its messages.
 pub fn read_metadata(path: &Path) -> EpisodeResult<EpisodeMetadata> {
-    open(path).map(|(_, metadata)| metadata)
+    open(path)
 }
 
 /// Every message of an episode, undecoded, in file order.
 pub fn read_messages(path: &Path) -> EpisodeResult<(EpisodeMetadata, Vec<RecordedMessage>)> {
-    let (bytes, metadata) = open(path)?;
+    let metadata = open(path)?;
+    let bytes = read_bytes(path)?;
     let mut out = Vec::new();
     for message in stream(path, &bytes)? {
         let message = message.map_err(|e| EpisodeError::corrupt(path, e.to_string()))?;
@@ -142,7 +187,8 @@ fn stream<'a>(path: &Path, bytes: &'a [u8]) -> EpisodeResult<MessageStream<'a>> 
 
 /// Reads and decodes a whole episode, checking that every step is there.
 pub fn read_episode(path: &Path) -> EpisodeResult<EpisodeData> {
-    let (bytes, metadata) = open(path)?;
+    let metadata = open(path)?;
+    let bytes = read_bytes(path)?;
     let mut data = EpisodeData {
         path: path.to_owned(),
         metadata,
