@@ -140,10 +140,10 @@ impl Session {
     /// A message from the `control` channel. A bad one is refused (and counted), never applied.
     pub fn on_control(&mut self, bytes: &[u8], now: Instant) -> Result<(), ProtocolError> {
         let message = ControlMessage::decode(bytes).inspect_err(|_| self.counters.bad_messages += 1)?;
-        if self.mapper.on_control(message, now) {
-            if let Some(r) = &mut self.recording {
-                r.note_control(bytes);
-            }
+        if self.mapper.on_control(message, now)
+            && let Some(r) = &mut self.recording
+        {
+            r.note_control(bytes);
         }
         Ok(())
     }
