@@ -1,0 +1,426 @@
+//! The HTTP side: sessions, their messages over HTTPS, health, metrics and the admin endpoints.
+//!
+//! | method and path | who | what |
+//! |---|---|---|
+//! | `GET /healthz` | anyone | `ok` |
+//! | `GET /metrics` | anyone | Prometheus text |
+//! | `GET /api/tasks` | anyone | the tasks and layouts a session can pick |
+//! | `POST /api/sessions` | operator | `{task, layout, operator}` → `{id, token}`; 503 when full |
+//! | `POST /api/sessions/{id}/control`, `/events` | the session's token | one protocol message (the HTTPS twin of the data channels) |
+//! | `GET /api/sessions/{id}/events` | the session's token | server events since the last call |
+//! | `DELETE /api/sessions/{id}` | the session's token | end it (its open episode is finished) |
+//! | `GET /api/admin/sessions`, `DELETE /api/admin/sessions/{id}` | admin token | list, end |
+//! | `GET /api/admin/episodes`, `GET /api/admin/episodes/{file}` | admin token | list, download |
+//!
+//! Tokens go in `Authorization: Bearer TOKEN`.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use axum::Json;
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, Path, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{delete, get, post};
+use serde::{Deserialize, Serialize};
+
+use crate::protocol::MAX_MESSAGE_BYTES;
+use crate::runner::{Inbound, SessionRunner};
+use crate::session::{Session, SessionConfig};
+use crate::teleop::MapperConfig;
+use momart_sim::Layout;
+
+/// Longest operator name.
+const MAX_OPERATOR_CHARS: usize = 64;
+
+/// One running session as the server knows it.
+struct Entry {
+    token: String,
+    operator: String,
+    task: String,
+    layout: Layout,
+    runner: SessionRunner,
+}
+
+/// Shared state of the handlers.
+pub struct AppState {
+    sessions: Mutex<HashMap<String, Entry>>,
+    max_sessions: usize,
+    episodes_dir: PathBuf,
+    admin_token: String,
+    max_steps: Option<u32>,
+    next_seed: AtomicU64,
+    refused: AtomicU64,
+}
+
+impl AppState {
+    /// State for a server recording to `episodes_dir`.
+    pub fn new(episodes_dir: PathBuf, max_sessions: usize, admin_token: String, max_steps: Option<u32>) -> Self {
+        Self {
+            sessions: Mutex::new(HashMap::new()),
+            max_sessions,
+            episodes_dir,
+            admin_token,
+            max_steps,
+            next_seed: AtomicU64::new(seed_now()),
+            refused: AtomicU64::new(0),
+        }
+    }
+
+    /// Ends every session, finishing their open episodes (graceful shutdown).
+    pub fn close_all(&self) {
+        let entries: Vec<Entry> =
+            self.sessions.lock().map(|mut s| s.drain().map(|(_, e)| e).collect()).unwrap_or_default();
+        for entry in entries {
+            entry.runner.stop();
+        }
+    }
+}
+
+fn seed_now() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()) * 1000
+}
+
+fn random_token() -> String {
+    use rand::Rng as _;
+    let mut rng = rand::rng();
+    (0..32).map(|_| format!("{:02x}", rng.random::<u8>())).collect()
+}
+
+/// The router.
+pub fn router(state: Arc<AppState>) -> Router {
+    Router::new()
+        .route("/healthz", get(|| async { "ok" }))
+        .route("/metrics", get(metrics))
+        .route("/api/tasks", get(tasks))
+        .route("/api/sessions", post(create_session))
+        .route("/api/sessions/{id}", delete(end_session))
+        .route("/api/sessions/{id}/control", post(control))
+        .route("/api/sessions/{id}/events", post(client_event).get(server_events))
+        .route("/api/admin/sessions", get(admin_sessions))
+        .route("/api/admin/sessions/{id}", delete(admin_end_session))
+        .route("/api/admin/episodes", get(admin_episodes))
+        .route("/api/admin/episodes/{file}", get(admin_download))
+        .layer(DefaultBodyLimit::max(MAX_MESSAGE_BYTES))
+        .with_state(state)
+}
+
+/// An error answer: a status and a sentence.
+fn error(status: StatusCode, message: impl Into<String>) -> Response {
+    (status, Json(serde_json::json!({ "error": message.into() }))).into_response()
+}
+
+fn bearer(headers: &HeaderMap) -> Option<&str> {
+    headers.get(header::AUTHORIZATION)?.to_str().ok()?.strip_prefix("Bearer ")
+}
+
+/// Compares tokens in time independent of where they differ.
+fn same_token(a: &str, b: &str) -> bool {
+    a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+#[derive(Serialize)]
+struct TaskList {
+    tasks: Vec<&'static str>,
+    layouts: Vec<String>,
+}
+
+async fn tasks() -> Json<TaskList> {
+    Json(TaskList {
+        tasks: momart_sim::MOMART_TASKS.to_vec(),
+        layouts: Layout::ALL.iter().map(|l| l.to_string()).collect(),
+    })
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewSession {
+    task: String,
+    #[serde(default)]
+    layout: Option<String>,
+    operator: String,
+}
+
+#[derive(Serialize)]
+struct SessionCreated {
+    id: String,
+    token: String,
+}
+
+async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
+    let request: NewSession = match serde_json::from_slice(&body) {
+        Ok(r) => r,
+        Err(e) => {
+            return error(StatusCode::BAD_REQUEST, format!("a session request is {{task, layout, operator}}: {e}"));
+        }
+    };
+    if !momart_sim::MOMART_TASKS.contains(&request.task.as_str()) {
+        let known = momart_sim::MOMART_TASKS.join(", ");
+        return error(StatusCode::BAD_REQUEST, format!("unknown task `{}`; the tasks are: {known}", request.task));
+    }
+    let layout = match request.layout.as_deref().unwrap_or("standard").parse::<Layout>() {
+        Ok(l) => l,
+        Err(e) => return error(StatusCode::BAD_REQUEST, e.to_string()),
+    };
+    let operator = request.operator.trim().to_owned();
+    if operator.is_empty() || operator.chars().count() > MAX_OPERATOR_CHARS || operator.chars().any(char::is_control) {
+        return error(
+            StatusCode::BAD_REQUEST,
+            format!("an operator name is 1 to {MAX_OPERATOR_CHARS} printable characters"),
+        );
+    }
+    let full = state.sessions.lock().map_or(true, |s| s.len() >= state.max_sessions);
+    if full {
+        state.refused.fetch_add(1, Ordering::Relaxed);
+        return error(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("the server is full ({} sessions); try again later", state.max_sessions),
+        );
+    }
+    let config = SessionConfig {
+        task: request.task.clone(),
+        layout,
+        operator: operator.clone(),
+        episodes_dir: state.episodes_dir.clone(),
+        first_seed: state.next_seed.fetch_add(1000, Ordering::Relaxed),
+        max_steps: state.max_steps,
+        mapper: MapperConfig::default(),
+    };
+    // Building the Env takes a few milliseconds of CPU: not on the async workers.
+    let session = match tokio::task::spawn_blocking(move || Session::new(config)).await {
+        Ok(Ok(s)) => s,
+        Ok(Err(e)) => return error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot start a session: {e}")),
+        Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot start a session: {e}")),
+    };
+    let id = random_token()[..16].to_owned();
+    let token = random_token();
+    let runner = match SessionRunner::start(session, format!("session-{id}")) {
+        Ok(r) => r,
+        Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot start a session thread: {e}")),
+    };
+    let entry = Entry { token: token.clone(), operator, task: request.task, layout, runner };
+    match state.sessions.lock() {
+        Ok(mut sessions) if sessions.len() < state.max_sessions => {
+            sessions.insert(id.clone(), entry);
+        }
+        _ => {
+            state.refused.fetch_add(1, Ordering::Relaxed);
+            return error(StatusCode::SERVICE_UNAVAILABLE, "the server is full; try again later");
+        }
+    }
+    tracing::info!(%id, "session started");
+    (StatusCode::CREATED, Json(SessionCreated { id, token })).into_response()
+}
+
+/// Runs `f` on the session `id` if `headers` carry its token.
+fn with_session<T>(
+    state: &AppState,
+    id: &str,
+    headers: &HeaderMap,
+    f: impl FnOnce(&Entry) -> T,
+) -> Result<T, Response> {
+    let sessions = state.sessions.lock().map_err(|_| error(StatusCode::INTERNAL_SERVER_ERROR, "poisoned"))?;
+    let entry = sessions.get(id).ok_or_else(|| error(StatusCode::NOT_FOUND, format!("no session {id}")))?;
+    match bearer(headers) {
+        Some(t) if same_token(t, &entry.token) => Ok(f(entry)),
+        Some(_) => Err(error(StatusCode::FORBIDDEN, "wrong session token")),
+        None => Err(error(StatusCode::UNAUTHORIZED, "this needs the session's token (Authorization: Bearer)")),
+    }
+}
+
+fn queued(sent: bool) -> Response {
+    if sent {
+        StatusCode::NO_CONTENT.into_response()
+    } else {
+        error(StatusCode::TOO_MANY_REQUESTS, "the session is busy; message dropped")
+    }
+}
+
+async fn control(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Response {
+    match with_session(&state, &id, &headers, |e| e.runner.send(Inbound::Control(body.to_vec()))) {
+        Ok(sent) => queued(sent),
+        Err(r) => r,
+    }
+}
+
+async fn client_event(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Response {
+    match with_session(&state, &id, &headers, |e| e.runner.send(Inbound::Event(body.to_vec()))) {
+        Ok(sent) => queued(sent),
+        Err(r) => r,
+    }
+}
+
+async fn server_events(State(state): State<Arc<AppState>>, Path(id): Path<String>, headers: HeaderMap) -> Response {
+    match with_session(&state, &id, &headers, |e| e.runner.take_events()) {
+        Ok(events) => {
+            let encoded: Vec<serde_json::Value> =
+                events.iter().filter_map(|e| serde_json::from_slice(&e.encode()).ok()).collect();
+            Json(encoded).into_response()
+        }
+        Err(r) => r,
+    }
+}
+
+fn remove(state: &AppState, id: &str) -> Option<Entry> {
+    state.sessions.lock().ok()?.remove(id)
+}
+
+async fn end_session(State(state): State<Arc<AppState>>, Path(id): Path<String>, headers: HeaderMap) -> Response {
+    if let Err(r) = with_session(&state, &id, &headers, |_| ()) {
+        return r;
+    }
+    stop_in_background(remove(&state, &id)).await
+}
+
+/// Stops a session's thread (finishing its episode) off the async workers.
+async fn stop_in_background(entry: Option<Entry>) -> Response {
+    let Some(entry) = entry else { return error(StatusCode::NOT_FOUND, "no such session") };
+    match tokio::task::spawn_blocking(move || entry.runner.stop()).await {
+        Ok(()) => StatusCode::NO_CONTENT.into_response(),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
+}
+
+fn admin(state: &AppState, headers: &HeaderMap) -> Result<(), Response> {
+    match bearer(headers) {
+        Some(t) if same_token(t, &state.admin_token) => Ok(()),
+        Some(_) => Err(error(StatusCode::FORBIDDEN, "wrong admin token")),
+        None => Err(error(StatusCode::UNAUTHORIZED, "this needs the admin token (Authorization: Bearer)")),
+    }
+}
+
+#[derive(Serialize)]
+struct SessionInfo {
+    id: String,
+    operator: String,
+    task: String,
+    layout: Layout,
+    recording: bool,
+    ticks: u64,
+    episodes_kept: u64,
+    bad_messages: u64,
+    last_error: Option<String>,
+}
+
+async fn admin_sessions(State(state): State<Arc<AppState>>, headers: HeaderMap) -> Response {
+    if let Err(r) = admin(&state, &headers) {
+        return r;
+    }
+    let sessions = state.sessions.lock().map(|s| {
+        s.iter()
+            .map(|(id, e)| {
+                let stats = e.runner.stats();
+                let counters = stats.counters.lock().map(|c| *c).unwrap_or_default();
+                SessionInfo {
+                    id: id.clone(),
+                    operator: e.operator.clone(),
+                    task: e.task.clone(),
+                    layout: e.layout,
+                    recording: stats.recording.load(Ordering::Relaxed),
+                    ticks: stats.ticks.load(Ordering::Relaxed),
+                    episodes_kept: counters.episodes_kept,
+                    bad_messages: counters.bad_messages,
+                    last_error: stats.last_error.lock().ok().and_then(|e| e.clone()),
+                }
+            })
+            .collect::<Vec<_>>()
+    });
+    Json(sessions.unwrap_or_default()).into_response()
+}
+
+async fn admin_end_session(State(state): State<Arc<AppState>>, Path(id): Path<String>, headers: HeaderMap) -> Response {
+    if let Err(r) = admin(&state, &headers) {
+        return r;
+    }
+    stop_in_background(remove(&state, &id)).await
+}
+
+async fn admin_episodes(State(state): State<Arc<AppState>>, headers: HeaderMap) -> Response {
+    if let Err(r) = admin(&state, &headers) {
+        return r;
+    }
+    let dir = state.episodes_dir.clone();
+    match tokio::task::spawn_blocking(move || momart_sim::dataset::build_index(&dir)).await {
+        Ok(Ok(index)) => Json(index).into_response(),
+        Ok(Err(e)) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
+}
+
+async fn admin_download(State(state): State<Arc<AppState>>, Path(file): Path<String>, headers: HeaderMap) -> Response {
+    if let Err(r) = admin(&state, &headers) {
+        return r;
+    }
+    // Only a plain file name of a finished episode: no paths, no partial files.
+    let valid = !file.contains(['/', '\\']) && !file.starts_with('.') && file.ends_with(".mcap");
+    if !valid {
+        return error(StatusCode::BAD_REQUEST, "an episode is named like NAME.mcap");
+    }
+    match tokio::fs::read(state.episodes_dir.join(&file)).await {
+        Ok(bytes) => ([(header::CONTENT_TYPE, "application/x-mcap")], bytes).into_response(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            error(StatusCode::NOT_FOUND, format!("no episode {file}"))
+        }
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot read {file}: {e}")),
+    }
+}
+
+async fn metrics(State(state): State<Arc<AppState>>) -> Response {
+    let mut out = String::new();
+    let (mut ticks, mut misses, mut micros, mut kept, mut bad, mut recording) = (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+    let sessions = state.sessions.lock().map(|s| {
+        for e in s.values() {
+            let st = e.runner.stats();
+            ticks += st.ticks.load(Ordering::Relaxed);
+            misses += st.deadline_misses.load(Ordering::Relaxed);
+            micros += st.tick_micros.load(Ordering::Relaxed);
+            recording += u64::from(st.recording.load(Ordering::Relaxed));
+            if let Ok(c) = st.counters.lock() {
+                kept += c.episodes_kept;
+                bad += c.bad_messages;
+            }
+        }
+        s.len()
+    });
+    let mut metric = |name: &str, kind: &str, help: &str, value: f64| {
+        out.push_str(&format!("# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {value}\n"));
+    };
+    metric("momart_sessions", "gauge", "Operator sessions running.", sessions.unwrap_or(0) as f64);
+    metric("momart_sessions_recording", "gauge", "Sessions recording an episode.", recording as f64);
+    metric(
+        "momart_sessions_refused_total",
+        "counter",
+        "Sessions refused because the server was full.",
+        state.refused.load(Ordering::Relaxed) as f64,
+    );
+    metric("momart_ticks_total", "counter", "20 Hz ticks run over the running sessions.", ticks as f64);
+    metric(
+        "momart_tick_seconds_total",
+        "counter",
+        "Time spent in ticks (step, record) over the running sessions.",
+        micros as f64 * 1e-6,
+    );
+    metric("momart_deadline_misses_total", "counter", "Ticks that started over a tick late.", misses as f64);
+    metric(
+        "momart_episodes_recorded_total",
+        "counter",
+        "Episodes finished and kept by the running sessions.",
+        kept as f64,
+    );
+    metric("momart_bad_messages_total", "counter", "Operator messages refused by the decoders.", bad as f64);
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out).into_response()
+}
