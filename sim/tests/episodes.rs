@@ -169,7 +169,7 @@ fn truncated_foreign_newer_and_damaged_files_are_refused_by_name() {
     flipped[bytes.len() / 3] ^= 0xff;
     std::fs::write(&damaged, &flipped).expect("write");
     let e = read_episode(&damaged).expect_err("damaged");
-    assert!(e.to_string().contains("damaged.mcap"), "{e}");
+    assert!(matches!(e, EpisodeError::Corrupt { .. }) && e.to_string().contains("damaged.mcap"), "{e}");
 
     // The index lists such files instead of failing on them. It reads metadata only, so the
     // damaged chunk is found when the episode itself is read.
@@ -259,6 +259,12 @@ fn replay_verifies_a_recording_and_catches_an_altered_action() {
     altered.actions[100].action[0] = (altered.actions[100].action[0] + 0.5).min(1.0) - 0.25;
     let report = dataset::verify_replay(&altered).expect("replay");
     assert_eq!(report.mismatch.as_ref().map(|m| m.step), Some(101), "{report:?}");
+    // A re-render of a recording that does not replay writes nothing.
+    let dir = tempdir();
+    let out = dir.path().join("rendered.mcap");
+    let report = dataset::render_replay(&altered, data.metadata.header.env_config.camera, &out).expect("render");
+    assert!(report.mismatch.is_some() && report.rendered.is_none());
+    assert!(!out.exists() && !episode::partial_path(&out).exists());
 
     // Altered on disk, too: the same check through the file.
     let dir = tempdir();
@@ -309,6 +315,41 @@ fn a_replay_re_renders_observations_at_another_size() {
     assert_eq!(small.actions, data.actions);
     assert_eq!(small.lowdim, data.lowdim);
     assert_eq!(small.scans, data.scans);
+    assert_eq!(small.operator_inputs, data.operator_inputs);
+    assert_eq!(small.metadata.header.source, data.metadata.header.source);
+    assert_eq!(small.metadata.header.env_config, data.metadata.header.env_config, "the env the trajectory ran in");
+    assert_eq!(small.metadata.outcome.status, data.metadata.outcome.status);
+    assert!(dataset::verify_replay(&small).expect("replay").verified());
+}
+
+#[test]
+fn a_live_partial_file_is_left_alone_and_a_dropped_writers_is_recovered() {
+    let dir = tempdir();
+    let path = dir.path().join("live.mcap");
+    let mut env = Env::new(EnvConfig::new("lift-bowl"), 5).expect("env");
+    let first = env.observe();
+    let mut writer = EpisodeWriter::create(&path, &env, Source::Expert, &first).expect("writer");
+    for i in 0..25 {
+        let outcome = env.step(&exercise_action(i)).expect("step");
+        writer.record(&env, &exercise_action(i), None, &outcome).expect("record");
+    }
+    let partial = episode::partial_path(&path);
+    assert!(episode::is_being_written(&partial));
+    let e = recover_partial(&partial).expect_err("a live writer's file");
+    assert!(e.to_string().contains("still writing"), "{e}");
+    let index = dataset::build_index(dir.path()).expect("index");
+    assert_eq!((index.summary.writing_files.len(), index.summary.partial_files.len()), (1, 0));
+
+    // Dropped without finishing (an error path): the partial file even has a footer, and is
+    // still only a partial episode until recovered.
+    drop(writer);
+    assert!(!episode::is_being_written(&partial) && !path.exists());
+    assert!(matches!(read_episode(&partial), Err(EpisodeError::Partial { .. })));
+    let recovery = recover_partial(&partial).expect("recover");
+    assert_eq!(recovery.steps, 25);
+    let data = read_episode(&path).expect("read");
+    assert_eq!(data.metadata.outcome.status, EpisodeStatus::Recovered);
+    assert!(dataset::verify_replay(&data).expect("replay").verified());
 }
 
 #[test]

@@ -115,6 +115,12 @@ fn collect_one(plan: &CollectPlan, seed: u64) -> DatasetResult<CollectedEpisode>
         return Ok(CollectedEpisode { seed, path, collected: Collected::Skipped });
     }
     let partial = episode::partial_path(&path);
+    if episode::is_being_written(&partial) {
+        return Err(DatasetError::Invalid {
+            path: partial,
+            reason: "another process is recording this episode now; let it finish".into(),
+        });
+    }
     if partial.exists() {
         tracing::info!(path = %partial.display(), "recording again the episode an interrupted run left partial");
         std::fs::remove_file(&partial).map_err(|e| DatasetError::io(&partial, "cannot remove", e))?;

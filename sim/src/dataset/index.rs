@@ -50,8 +50,10 @@ pub struct DatasetSummary {
     pub total_steps: u64,
     /// Bytes over all episodes.
     pub total_bytes: u64,
-    /// `.partial` files (crashed writers not yet recovered), not counted above.
+    /// `.partial` files of crashed writers, not yet recovered, not counted above.
     pub partial_files: Vec<String>,
+    /// `.partial` files being written now (a live session or collection), not counted above.
+    pub writing_files: Vec<String>,
     /// Files that could not be read, with the reason, not counted above.
     pub unreadable_files: Vec<(String, String)>,
 }
@@ -83,12 +85,17 @@ pub fn build_index(dir: &Path) -> DatasetResult<DatasetIndex> {
     let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let mut entries = Vec::new();
     let mut partial_files = Vec::new();
+    let mut writing_files = Vec::new();
     let mut unreadable_files = Vec::new();
     let (mut all, mut successful) = (StatsSet::default(), StatsSet::default());
     for path in files {
         let file = name(&path);
         if file.ends_with(episode::PARTIAL_SUFFIX) {
-            partial_files.push(file);
+            if episode::is_being_written(&path) {
+                writing_files.push(file)
+            } else {
+                partial_files.push(file)
+            }
             continue;
         }
         if path.extension().is_none_or(|e| e != episode::EPISODE_EXTENSION) {
@@ -128,6 +135,7 @@ pub fn build_index(dir: &Path) -> DatasetResult<DatasetIndex> {
         total_steps: entries.iter().map(|e| u64::from(e.steps)).sum(),
         total_bytes: entries.iter().map(|e| e.bytes).sum(),
         partial_files,
+        writing_files,
         unreadable_files,
     };
     Ok(DatasetIndex {

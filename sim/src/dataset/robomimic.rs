@@ -52,6 +52,8 @@ pub struct RobomimicExport {
     pub train: Vec<String>,
     /// See `train`.
     pub valid: Vec<String>,
+    /// Files of the folder left out, with why (unreadable, partial, being written).
+    pub skipped: Vec<(String, String)>,
 }
 
 /// Exports every (successful) episode of the dataset folder `dir` to `out`.
@@ -69,6 +71,10 @@ pub fn export_robomimic(dir: &Path, out: &Path, options: &RobomimicOptions) -> D
             ),
         });
     }
+    let mut skipped = index.summary.unreadable_files.clone();
+    skipped
+        .extend(index.summary.partial_files.iter().map(|f| (f.clone(), "a crashed writer's partial file".to_owned())));
+    skipped.extend(index.summary.writing_files.iter().map(|f| (f.clone(), "being written now".to_owned())));
     let tmp = PathBuf::from(format!("{}.partial", out.display()));
     let h5 = |e: hdf5_pure::Error| DatasetError::Invalid { path: tmp.clone(), reason: format!("HDF5: {e}") };
     let mut builder = FileBuilder::new();
@@ -127,7 +133,7 @@ pub fn export_robomimic(dir: &Path, out: &Path, options: &RobomimicOptions) -> D
     file.commit().map_err(h5)?;
     file.close().map_err(h5)?;
     std::fs::rename(&tmp, out).map_err(|e| DatasetError::io(out, "cannot rename the export to", e))?;
-    Ok(RobomimicExport { path: out.to_owned(), demos: episodes.len(), samples, train, valid })
+    Ok(RobomimicExport { path: out.to_owned(), demos: episodes.len(), samples, train, valid, skipped })
 }
 
 /// One demo: `obs` at steps 0..N-1, `next_obs` at 1..N, the N actions, sparse rewards and dones.

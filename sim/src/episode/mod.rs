@@ -2,7 +2,7 @@
 //!
 //! Every episode, whoever drove it, is written by an [`EpisodeWriter`] and read back by
 //! [`read_episode`] or [`read_metadata`]. The layout (topics, schemas, metadata) is documented in
-//! `docs/episode-format.md`; [`topics`] names every channel.
+//! `docs/episodes-and-datasets.md`; [`topics`] names every channel.
 //!
 //! A writer streams into `NAME.mcap.partial` and renames it to `NAME.mcap` only once the file is
 //! complete and synced, so a file named `.mcap` is always whole. A `.partial` file left by a crash
@@ -45,4 +45,10 @@ pub fn partial_path(path: &std::path::Path) -> std::path::PathBuf {
 /// a viewer plays an episode back at its real speed.
 pub fn step_time_ns(step: u32) -> u64 {
     u64::from(step) * (1e9 / f64::from(crate::CONTROL_HZ)) as u64
+}
+
+/// Whether a writer (in this process or another) is writing the partial file `partial` now. A
+/// partial file nobody writes was left by a crash: [`recover_partial`] restores it.
+pub fn is_being_written(partial: &std::path::Path) -> bool {
+    std::fs::File::open(partial).is_ok_and(|f| matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock)))
 }

@@ -29,8 +29,9 @@ pub struct Recovery {
 }
 
 /// Rebuilds `NAME.mcap` from `NAME.mcap.partial`: every whole step that reached the disk, its
-/// outcome marked [`EpisodeStatus::Recovered`] and unsuccessful. The partial file is removed only
-/// once the recovered one is synced.
+/// outcome marked [`EpisodeStatus::Recovered`], unsuccessful unless the writer had recorded its
+/// outcome for exactly those steps. A file a writer still holds is refused. The partial file is
+/// removed only once the recovered one is synced.
 pub fn recover_partial(partial: &Path) -> EpisodeResult<Recovery> {
     let name = partial.as_os_str().to_string_lossy();
     let Some(final_name) = name.strip_suffix(PARTIAL_SUFFIX) else {
@@ -43,11 +44,19 @@ pub fn recover_partial(partial: &Path) -> EpisodeResult<Recovery> {
     if path.exists() {
         return Err(EpisodeError::Exists { path });
     }
+    // Held until the end: a live writer's file is refused, and two recoveries cannot race.
+    let locked = std::fs::File::open(partial).map_err(|e| EpisodeError::io(partial, "cannot read", e))?;
+    super::writer::lock(&locked, partial).map_err(|e| match e {
+        EpisodeError::Usage { path, .. } => {
+            EpisodeError::Usage { path, reason: "a writer is still writing it; it is not a crashed one".into() }
+        }
+        other => other,
+    })?;
     let bytes = std::fs::read(partial).map_err(|e| EpisodeError::io(partial, "cannot read", e))?;
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(EpisodeError::Foreign { path: partial.to_owned(), reason: "it is not an MCAP file".into() });
     }
-    let header = header_of(partial, &bytes)?;
+    let (header, written_outcome) = metadata_of(partial, &bytes)?;
 
     // Every message up to the first damaged record.
     let mut messages = Vec::new();
@@ -112,9 +121,11 @@ pub fn recover_partial(partial: &Path) -> EpisodeResult<Recovery> {
         accumulate(partial, m, &mut stats, &mut stages)?;
         out.write(m).map_err(write_error)?;
     }
+    // The writer's own verdict counts where it covers exactly the steps kept.
+    let success = written_outcome.is_some_and(|o| o.steps == steps && o.success);
     let outcome = EpisodeOutcome {
         status: EpisodeStatus::Recovered,
-        success: false,
+        success,
         stages,
         steps,
         duration_s: end as f64 * 1e-9,
@@ -126,25 +137,33 @@ pub fn recover_partial(partial: &Path) -> EpisodeResult<Recovery> {
     finalise(&mut out, &recovering)?;
     commit(out, &recovering, &path)?;
     std::fs::remove_file(partial).map_err(|e| EpisodeError::io(partial, "cannot remove", e))?;
+    drop(locked);
     Ok(Recovery { path, header, steps, dropped_messages: dropped })
 }
 
-fn header_of(partial: &Path, bytes: &[u8]) -> EpisodeResult<EpisodeHeader> {
+/// The header, and the outcome where the writer got as far as writing it (it failed or was killed
+/// while finishing).
+fn metadata_of(partial: &Path, bytes: &[u8]) -> EpisodeResult<(EpisodeHeader, Option<EpisodeOutcome>)> {
     let records = LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
         .map_err(|e| EpisodeError::corrupt(partial, e.to_string()))?;
+    let (mut header, mut outcome) = (None, None);
     for record in records {
         match record {
             Ok(Record::Metadata(m)) if m.name == topics::HEADER_METADATA => {
-                return EpisodeHeader::from_map(&m.metadata).map_err(|reason| EpisodeError::corrupt(partial, reason));
+                header = Some(EpisodeHeader::from_map(&m.metadata).map_err(|r| EpisodeError::corrupt(partial, r))?);
+            }
+            Ok(Record::Metadata(m)) if m.name == topics::OUTCOME_METADATA => {
+                outcome = EpisodeOutcome::from_map(&m.metadata).ok();
             }
             Ok(_) => {}
             Err(_) => break,
         }
     }
-    Err(EpisodeError::Foreign {
+    let header = header.ok_or_else(|| EpisodeError::Foreign {
         path: partial.to_owned(),
         reason: format!("no `{}` metadata in it", topics::HEADER_METADATA),
-    })
+    })?;
+    Ok((header, outcome))
 }
 
 /// Rebuilds the statistics and stage list the writer would have kept.

@@ -81,6 +81,17 @@ impl EpisodeWriter {
     /// is `observation` (its camera size may differ from the env's: a re-render). Refuses to touch
     /// an existing finished episode or a partial one.
     pub fn create(path: &Path, env: &Env, source: Source, observation: &Observation) -> EpisodeResult<Self> {
+        Self::create_with_header(path, env, EpisodeHeader::for_env(env, source), observation)
+    }
+
+    /// [`EpisodeWriter::create`] with a given header (a re-render keeps the original's); its
+    /// camera size is taken from `observation`.
+    pub fn create_with_header(
+        path: &Path,
+        env: &Env,
+        mut header: EpisodeHeader,
+        observation: &Observation,
+    ) -> EpisodeResult<Self> {
         if path.exists() {
             return Err(EpisodeError::Exists { path: path.to_owned() });
         }
@@ -95,6 +106,7 @@ impl EpisodeWriter {
                 EpisodeError::io(&partial, "cannot create", e)
             }
         })?;
+        lock(&file, &partial)?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(CHUNK_SIZE))
@@ -103,7 +115,6 @@ impl EpisodeWriter {
         let mut mcap =
             options.create(BufWriter::new(file)).map_err(|e| EpisodeError::mcap(&partial, "cannot write", e))?;
         let channels = add_channels(&mut mcap).map_err(|e| EpisodeError::mcap(&partial, "cannot write", e))?;
-        let mut header = EpisodeHeader::for_env(env, source);
         let mut camera = env.config().camera;
         if !observation.head.rgb.is_empty() {
             (camera.width, camera.height) = (observation.head.width, observation.head.height);
@@ -176,14 +187,20 @@ impl EpisodeWriter {
         Ok(())
     }
 
-    /// Ends the episode: writes the last state and the outcome, syncs the file and renames it to
-    /// its final name, which it returns.
-    pub fn finish(mut self, env: &Env, success: bool) -> EpisodeResult<PathBuf> {
+    /// Ends the episode: writes the last state and the outcome, syncs the file and gives it its
+    /// final name, which it returns.
+    pub fn finish(self, env: &Env, success: bool) -> EpisodeResult<PathBuf> {
+        self.finish_with_status(env, success, EpisodeStatus::Finished)
+    }
+
+    /// [`EpisodeWriter::finish`] with the status to record (a re-render of a recovered episode
+    /// stays recovered).
+    pub fn finish_with_status(mut self, env: &Env, success: bool, status: EpisodeStatus) -> EpisodeResult<PathBuf> {
         if self.last_state_step != self.steps {
             self.state(env)?;
         }
         let outcome = EpisodeOutcome {
-            status: EpisodeStatus::Finished,
+            status,
             success,
             stages: self.stages.clone(),
             steps: self.steps,
@@ -315,18 +332,37 @@ pub(crate) fn finalise(mcap: &mut mcap::Writer<BufWriter<File>>, partial: &Path)
     mcap.finish().map(|_| ()).map_err(|e| EpisodeError::mcap(partial, "cannot write", e))
 }
 
-/// Syncs the finished file, renames it to `path` and syncs the folder, so that after a power cut
-/// the finished name holds either nothing or the whole episode.
+/// Syncs the finished file, gives it its final name `path` (a hard link, which, unlike a rename,
+/// never replaces an existing file), removes the partial name and syncs the folder, so that after
+/// a power cut the finished name holds either nothing or the whole episode. The writer's lock is
+/// held until the partial name is gone.
 pub(crate) fn commit(mcap: mcap::Writer<BufWriter<File>>, partial: &Path, path: &Path) -> EpisodeResult<()> {
     let file = mcap.into_inner().into_inner().map_err(|e| EpisodeError::io(partial, "cannot write", e.into_error()))?;
     file.sync_all().map_err(|e| EpisodeError::io(partial, "cannot sync", e))?;
+    std::fs::hard_link(partial, path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            EpisodeError::Exists { path: path.to_owned() }
+        } else {
+            EpisodeError::io(path, "cannot give the finished episode its name", e)
+        }
+    })?;
+    std::fs::remove_file(partial).map_err(|e| EpisodeError::io(partial, "cannot remove", e))?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    File::open(dir).and_then(|d| d.sync_all()).map_err(|e| EpisodeError::io(dir, "cannot sync the folder", e))?;
     drop(file);
-    if path.exists() {
-        return Err(EpisodeError::Exists { path: path.to_owned() });
-    }
-    std::fs::rename(partial, path).map_err(|e| EpisodeError::io(path, "cannot rename the partial file to", e))?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        File::open(dir).and_then(|d| d.sync_all()).map_err(|e| EpisodeError::io(dir, "cannot sync the folder", e))?;
-    }
     Ok(())
+}
+
+/// Takes the writer's lock on a partial file: while a writer holds it, recovery and collection
+/// leave the file alone.
+pub(crate) fn lock(file: &File, path: &Path) -> EpisodeResult<()> {
+    file.try_lock().map_err(|e| match e {
+        std::fs::TryLockError::WouldBlock => {
+            EpisodeError::Usage { path: path.to_owned(), reason: "another process is writing it".into() }
+        }
+        std::fs::TryLockError::Error(e) => EpisodeError::io(path, "cannot lock", e),
+    })
 }

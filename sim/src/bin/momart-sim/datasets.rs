@@ -42,6 +42,9 @@ pub fn export_robomimic(dir: &Path, out: &Path, include_failures: bool) -> anyho
         bytes as f64 / 1e6,
         started.elapsed().as_secs_f64()
     );
+    for (file, why) in &export.skipped {
+        println!("  left out {file}: {why}");
+    }
     Ok(())
 }
 
@@ -133,6 +136,9 @@ fn print_summary(index: &dataset::DatasetIndex, path: &Path) {
     );
     for file in &s.partial_files {
         println!("  partial (crashed writer; `momart-sim recover` it): {file}");
+    }
+    for file in &s.writing_files {
+        println!("  being written now: {file}");
     }
     for (file, reason) in &s.unreadable_files {
         println!("  unreadable: {file}: {reason}");
