@@ -71,6 +71,31 @@ impl AppState {
         }
     }
 
+    /// Ends the sessions that heard nothing from their operator for `grace` (the page was closed
+    /// and did not come back), finishing their episodes; returns how many. A page that comes back
+    /// within `grace` finds its session and episode where it left them.
+    pub fn end_idle(&self, grace: std::time::Duration) -> usize {
+        let now = std::time::Instant::now();
+        let idle: Vec<Entry> = self
+            .sessions
+            .lock()
+            .map(|mut sessions| {
+                let ids: Vec<String> = sessions
+                    .iter()
+                    .filter(|(_, e)| e.runner.stats().idle_for(now) > grace)
+                    .map(|(id, _)| id.clone())
+                    .collect();
+                ids.iter().filter_map(|id| sessions.remove(id)).collect()
+            })
+            .unwrap_or_default();
+        let n = idle.len();
+        for entry in idle {
+            tracing::info!(operator = %entry.operator, "ending a session its operator left");
+            entry.runner.stop();
+        }
+        n
+    }
+
     /// Ends every session, finishing their open episodes (graceful shutdown).
     pub fn close_all(&self) {
         let entries: Vec<Entry> =

@@ -42,6 +42,10 @@ pub struct ServerConfig {
     /// Token of the admin endpoints; made and kept in the data folder when not given.
     #[arg(long, env = "MOMART_ADMIN_TOKEN")]
     pub admin_token: Option<String>,
+    /// A session whose page sends nothing for this long is ended (its episode finished); a page
+    /// that reconnects sooner resumes it.
+    #[arg(long, env = "MOMART_GRACE_SECONDS", default_value_t = 60)]
+    pub grace_seconds: u64,
     /// End episodes after this many steps when the task's horizon is longer.
     #[arg(long, env = "MOMART_MAX_STEPS")]
     pub max_steps: Option<u32>,

@@ -23,6 +23,16 @@ async fn main() -> anyhow::Result<()> {
     let admin_token = momart_server::admin_token(&config)?;
     let state = Arc::new(AppState::new(config.episodes_dir(), config.max_sessions, admin_token, config.max_steps));
     let app = router(state.clone());
+    let grace = Duration::from_secs(config.grace_seconds);
+    let reaper = state.clone();
+    tokio::spawn(async move {
+        let mut every = tokio::time::interval(Duration::from_secs(1));
+        loop {
+            every.tick().await;
+            let reaper = reaper.clone();
+            let _ = tokio::task::spawn_blocking(move || reaper.end_idle(grace)).await;
+        }
+    });
     let listener =
         std::net::TcpListener::bind(config.bind).with_context(|| format!("cannot listen on {}", config.bind))?;
     listener.set_nonblocking(true)?;

@@ -50,6 +50,15 @@ pub struct RunnerStats {
     pub recording: AtomicBool,
     /// The last error that stopped a recording, for the admin.
     pub last_error: Mutex<Option<String>>,
+    /// When the last message arrived (or the session started).
+    pub last_message: Mutex<Option<Instant>>,
+}
+
+impl RunnerStats {
+    /// How long the session has heard nothing from its operator.
+    pub fn idle_for(&self, now: Instant) -> Duration {
+        self.last_message.lock().ok().and_then(|t| *t).map_or(Duration::ZERO, |t| now.saturating_duration_since(t))
+    }
 }
 
 impl SessionRunner {
@@ -58,7 +67,7 @@ impl SessionRunner {
         let (inbox, rx) = sync_channel(INBOX);
         let outbox = Arc::new(Mutex::new(VecDeque::new()));
         let stop = Arc::new(AtomicBool::new(false));
-        let stats = Arc::new(RunnerStats::default());
+        let stats = Arc::new(RunnerStats { last_message: Mutex::new(Some(Instant::now())), ..Default::default() });
         let thread = {
             let (outbox, stop, stats) = (outbox.clone(), stop.clone(), stats.clone());
             std::thread::Builder::new().name(name).spawn(move || run(session, rx, outbox, stop, stats))?
@@ -112,6 +121,9 @@ fn run(
     let mut deadline = Instant::now() + TICK;
     while !stop.load(Ordering::Relaxed) {
         while let Ok((message, at)) = rx.try_recv() {
+            if let Ok(mut last) = stats.last_message.lock() {
+                *last = Some(at);
+            }
             let result = match message {
                 Inbound::Control(bytes) => session.on_control(&bytes, at).map_err(|e| e.to_string()),
                 Inbound::Event(bytes) => session.on_event(&bytes).map_err(|e| e.to_string()),

@@ -186,3 +186,38 @@ fn ctrl_c_finishes_the_open_episodes() {
     let data = momart_sim::episode::read_episode(finished[0]).expect("a valid episode");
     assert!(data.actions.len() >= 5, "{} steps", data.actions.len());
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_its_operator_left_is_ended_after_the_grace_period_and_one_that_returns_is_not() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let (app, state) = app(dir.path(), 2);
+    let (left, left_token) = new_session(&app).await;
+    let (stays, stays_token) = new_session(&app).await;
+    for (id, token) in [(&left, &left_token), (&stays, &stays_token)] {
+        call(&app, "POST", &format!("/api/sessions/{id}/events"), Some(token), r#"{"v":1,"type":"episode_start"}"#)
+            .await;
+    }
+    for i in 0..8 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let ping = format!(r#"{{"v":1,"type":"ping","id":{i}}}"#);
+        call(&app, "POST", &format!("/api/sessions/{stays}/events"), Some(&stays_token), &ping).await;
+    }
+    let reaper = state.clone();
+    let ended = tokio::task::spawn_blocking(move || reaper.end_idle(Duration::from_millis(500))).await.expect("reap");
+    assert_eq!(ended, 1);
+    assert_eq!(
+        call(&app, "GET", &format!("/api/sessions/{left}/events"), Some(&left_token), "").await.0,
+        StatusCode::NOT_FOUND
+    );
+    assert_eq!(
+        call(&app, "GET", &format!("/api/sessions/{stays}/events"), Some(&stays_token), "").await.0,
+        StatusCode::OK
+    );
+    let finished = std::fs::read_dir(dir.path().join("episodes"))
+        .expect("list")
+        .filter_map(Result::ok)
+        .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+        .count();
+    assert_eq!(finished, 1, "the left session's episode was finished");
+    tokio::task::spawn_blocking(move || state.close_all()).await.expect("closed");
+}
