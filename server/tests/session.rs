@@ -128,3 +128,29 @@ fn bad_messages_are_refused_and_counted_and_a_ping_is_answered() {
     assert_eq!(events[1], ServerEvent::Pong { id: 42 });
     assert!(!session.recording(), "nothing was started by bad input");
 }
+
+#[test]
+fn the_operator_hears_what_the_robot_bumps_into() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut config = config(dir.path());
+    config.first_seed = 31;
+    config.max_steps = None;
+    let mut session = Session::new(config).expect("session");
+    session.on_event(br#"{"v":1,"type":"episode_start"}"#).expect("start");
+    let t0 = Instant::now();
+    for i in 0..90u64 {
+        let now = t0 + Duration::from_millis(50 * i);
+        let body = format!(r#"{{"v":1,"seq":{},"phone":null,"joystick":[0.0,0.6]}}"#, i + 1);
+        session.on_control(body.as_bytes(), now).expect("control");
+        session.tick(now).expect("tick");
+    }
+    let events = session.drain_events();
+    let touched = events.iter().any(|e| {
+        matches!(e, ServerEvent::Contacts { contacts } if contacts.iter().any(|c| c.object == "table" && c.impulse > 0.0))
+    });
+    assert!(
+        touched,
+        "driving into the table is reported: {:?}",
+        events.iter().filter(|e| matches!(e, ServerEvent::Contacts { .. })).collect::<Vec<_>>()
+    );
+}

@@ -18,6 +18,7 @@
 //! ```
 
 mod action;
+mod contacts;
 pub mod controllers;
 pub mod dataset;
 mod env;
@@ -37,6 +38,7 @@ mod sim_state;
 pub mod tasks;
 
 pub use action::{ACTION_DIM, ACTION_NAMES, Action};
+pub use contacts::RobotContact;
 pub use env::{CONTROL_HZ, Env, EnvConfig, StepOutcome};
 pub use error::{SimError, SimResult};
 pub use exercise::exercise_action;

@@ -114,6 +114,8 @@ pub struct Robot {
     pub finger_colliders: [ColliderHandle; 2],
     /// Every collider of the robot.
     pub colliders: Vec<ColliderHandle>,
+    /// Every collider of the robot with the name of its URDF link, for contact reports.
+    pub collider_links: Vec<(ColliderHandle, String)>,
     /// Head camera mount (link frame: x forward, z up).
     pub head_camera: MountFrame,
     /// Wrist camera mount.
@@ -273,6 +275,12 @@ impl Robot {
             gripper,
             finger_colliders: [finger_collider("l_gripper_finger_link")?, finger_collider("r_gripper_finger_link")?],
             colliders: handles.links.iter().flat_map(|l| l.colliders.iter().map(|c| c.handle)).collect(),
+            collider_links: handles
+                .links
+                .iter()
+                .zip(&link_names)
+                .flat_map(|(l, name)| l.colliders.iter().map(move |c| (c.handle, name.clone())))
+                .collect(),
             head_camera: frame("head_camera_link")?,
             wrist_camera: frame("wrist_camera_link")?,
             laser: frame("laser_link")?,

@@ -59,3 +59,15 @@ fn the_arm_cannot_push_through_the_table_top() {
     let depth = deepest_penetration(&env, "table");
     assert!(depth < 0.01, "the arm is {depth:.3} m inside the table");
 }
+
+#[test]
+fn contacts_name_the_robot_link_and_what_it_touches() {
+    let mut env = physics_env(31);
+    run(&mut env, &action([0.0, 0.0], [0.0; 3], [0.0; 3], false, false), 5);
+    assert!(env.robot_contacts().is_empty(), "standing free: {:?}", env.robot_contacts());
+    run(&mut env, &action([0.5, 0.0], [0.0; 3], [0.0; 3], false, false), 80);
+    let contacts = env.robot_contacts();
+    let table = contacts.iter().find(|c| c.object == "table").unwrap_or_else(|| panic!("{contacts:?}"));
+    assert!(table.impulse > 0.0, "pushing into it: {table:?}");
+    assert!(!table.robot_link.is_empty());
+}

@@ -10,7 +10,7 @@ use std::time::Instant;
 use momart_sim::episode::{EpisodeError, Source};
 use momart_sim::{Env, EnvConfig, Layout, SimError};
 
-use crate::protocol::{ClientEvent, ControlMessage, ProtocolError, ServerEvent};
+use crate::protocol::{ClientEvent, Contact, ControlMessage, ProtocolError, ServerEvent};
 use crate::teleop::{InputMapper, MapperConfig};
 use recording::Recording;
 
@@ -74,6 +74,8 @@ pub struct Session {
     next_seed: u64,
     outbox: Vec<ServerEvent>,
     counters: SessionCounters,
+    /// The (robot link, object) pairs in contact at the last tick.
+    touching: Vec<(String, String)>,
 }
 
 impl Session {
@@ -104,6 +106,7 @@ impl Session {
             recording: None,
             outbox,
             counters: SessionCounters::default(),
+            touching: Vec::new(),
         })
     }
 
@@ -194,6 +197,7 @@ impl Session {
             self.recording = None;
             return Err(e.into());
         }
+        self.report_contacts();
         for stage in &outcome.new_stages {
             self.outbox.push(ServerEvent::Stage { name: (*stage).to_owned(), step: outcome.step });
         }
@@ -212,6 +216,22 @@ impl Session {
             self.end_episode(false)?;
         }
         Ok(())
+    }
+
+    /// Tells the operator when what the robot touches changes (operators in the paper had no
+    /// feedback on collisions).
+    fn report_contacts(&mut self) {
+        let contacts = self.env.robot_contacts();
+        let touching: Vec<(String, String)> =
+            contacts.iter().map(|c| (c.robot_link.clone(), c.object.clone())).collect();
+        if touching != self.touching {
+            self.touching = touching;
+            let contacts = contacts
+                .into_iter()
+                .map(|c| Contact { robot_part: c.robot_link, object: c.object, impulse: c.impulse })
+                .collect();
+            self.outbox.push(ServerEvent::Contacts { contacts });
+        }
     }
 
     /// Ends the open episode, if any: kept, or moved to `discarded/`.
