@@ -5,11 +5,12 @@
 //! | `GET /healthz` | anyone | `ok` |
 //! | `GET /metrics` | anyone | Prometheus text |
 //! | `GET /api/tasks` | anyone | the tasks and layouts a session can pick |
-//! | `POST /api/sessions` | operator | `{task, layout, operator}` → `{id, token}`; 503 when full |
+//! | `POST /api/sessions` | operator | `{task, layout, operator}` or `{invite, task?, layout?}` → `{id, token}`; 503 when full |
 //! | `POST /api/sessions/{id}/control`, `/events` | the session's token | one protocol message (the HTTPS twin of the data channels) |
 //! | `GET /api/sessions/{id}/events` | the session's token | server events since the last call |
 //! | `DELETE /api/sessions/{id}` | the session's token | end it (its open episode is finished) |
 //! | `GET /api/admin/sessions`, `DELETE /api/admin/sessions/{id}` | admin token | list, end |
+//! | `POST /api/admin/invites`, `GET /api/admin/invites` | admin token | `{operator, task?, layout?, uses?}` → `{code, path}`; list |
 //! | `GET /api/admin/episodes`, `GET /api/admin/episodes/{file}` | admin token | list, download |
 //!
 //! Tokens go in `Authorization: Bearer TOKEN`.
@@ -55,6 +56,7 @@ pub struct AppState {
     max_steps: Option<u32>,
     next_seed: AtomicU64,
     refused: AtomicU64,
+    invites: Mutex<HashMap<String, Invite>>,
 }
 
 impl AppState {
@@ -68,6 +70,7 @@ impl AppState {
             max_steps,
             next_seed: AtomicU64::new(seed_now()),
             refused: AtomicU64::new(0),
+            invites: Mutex::new(HashMap::new()),
         }
     }
 
@@ -128,6 +131,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/api/sessions/{id}/events", post(client_event).get(server_events))
         .route("/api/admin/sessions", get(admin_sessions))
         .route("/api/admin/sessions/{id}", delete(admin_end_session))
+        .route("/api/admin/invites", post(admin_invite).get(admin_invites))
         .route("/api/admin/episodes", get(admin_episodes))
         .route("/api/admin/episodes/{file}", get(admin_download))
         .layer(DefaultBodyLimit::max(MAX_MESSAGE_BYTES))
@@ -164,10 +168,33 @@ async fn tasks() -> Json<TaskList> {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct NewSession {
-    task: String,
+    #[serde(default)]
+    task: Option<String>,
     #[serde(default)]
     layout: Option<String>,
+    #[serde(default)]
+    operator: Option<String>,
+    /// An invite code from the admin: it names the operator (and may fix task and layout).
+    #[serde(default)]
+    invite: Option<String>,
+}
+
+/// An invitation the admin made for one operator.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Invite {
     operator: String,
+    #[serde(default)]
+    task: Option<String>,
+    #[serde(default)]
+    layout: Option<String>,
+    /// Sessions it can still open.
+    #[serde(default = "one")]
+    uses: u32,
+}
+
+fn one() -> u32 {
+    1
 }
 
 #[derive(Serialize)]
@@ -177,21 +204,36 @@ struct SessionCreated {
 }
 
 async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
-    let request: NewSession = match serde_json::from_slice(&body) {
+    let mut request: NewSession = match serde_json::from_slice(&body) {
         Ok(r) => r,
         Err(e) => {
-            return error(StatusCode::BAD_REQUEST, format!("a session request is {{task, layout, operator}}: {e}"));
+            return error(
+                StatusCode::BAD_REQUEST,
+                format!("a session request is {{task, layout, operator}} or {{invite, task, layout}}: {e}"),
+            );
         }
     };
-    if !momart_sim::MOMART_TASKS.contains(&request.task.as_str()) {
+    if let Some(code) = &request.invite {
+        let invite = state.invites.lock().ok().and_then(|mut invites| {
+            let invite = invites.get_mut(code).filter(|i| i.uses > 0)?;
+            invite.uses -= 1;
+            Some(invite.clone())
+        });
+        let Some(invite) = invite else { return error(StatusCode::FORBIDDEN, "this invite is unknown or used up") };
+        request.operator = Some(invite.operator);
+        request.task = invite.task.or(request.task);
+        request.layout = invite.layout.or(request.layout);
+    }
+    let Some(task) = request.task else { return error(StatusCode::BAD_REQUEST, "a session needs a task") };
+    if !momart_sim::MOMART_TASKS.contains(&task.as_str()) {
         let known = momart_sim::MOMART_TASKS.join(", ");
-        return error(StatusCode::BAD_REQUEST, format!("unknown task `{}`; the tasks are: {known}", request.task));
+        return error(StatusCode::BAD_REQUEST, format!("unknown task `{task}`; the tasks are: {known}"));
     }
     let layout = match request.layout.as_deref().unwrap_or("standard").parse::<Layout>() {
         Ok(l) => l,
         Err(e) => return error(StatusCode::BAD_REQUEST, e.to_string()),
     };
-    let operator = request.operator.trim().to_owned();
+    let operator = request.operator.unwrap_or_default().trim().to_owned();
     if operator.is_empty() || operator.chars().count() > MAX_OPERATOR_CHARS || operator.chars().any(char::is_control) {
         return error(
             StatusCode::BAD_REQUEST,
@@ -207,7 +249,7 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
         );
     }
     let config = SessionConfig {
-        task: request.task.clone(),
+        task: task.clone(),
         layout,
         operator: operator.clone(),
         episodes_dir: state.episodes_dir.clone(),
@@ -227,7 +269,7 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
         Ok(r) => r,
         Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot start a session thread: {e}")),
     };
-    let entry = Entry { token: token.clone(), operator, task: request.task, layout, runner };
+    let entry = Entry { token: token.clone(), operator, task, layout, runner };
     match state.sessions.lock() {
         Ok(mut sessions) if sessions.len() < state.max_sessions => {
             sessions.insert(id.clone(), entry);
@@ -372,6 +414,53 @@ async fn admin_end_session(State(state): State<Arc<AppState>>, Path(id): Path<St
         return r;
     }
     stop_in_background(remove(&state, &id)).await
+}
+
+#[derive(Serialize)]
+struct InviteCreated {
+    code: String,
+    /// The page to open, relative to the server's address.
+    path: String,
+}
+
+async fn admin_invite(State(state): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
+    if let Err(r) = admin(&state, &headers) {
+        return r;
+    }
+    let invite: Invite = match serde_json::from_slice(&body) {
+        Ok(i) => i,
+        Err(e) => return error(StatusCode::BAD_REQUEST, format!("an invite is {{operator, task, layout, uses}}: {e}")),
+    };
+    let name = invite.operator.trim();
+    if name.is_empty() || name.chars().count() > MAX_OPERATOR_CHARS || name.chars().any(char::is_control) {
+        return error(
+            StatusCode::BAD_REQUEST,
+            format!("an operator name is 1 to {MAX_OPERATOR_CHARS} printable characters"),
+        );
+    }
+    if let Some(task) = &invite.task
+        && !momart_sim::MOMART_TASKS.contains(&task.as_str())
+    {
+        return error(StatusCode::BAD_REQUEST, format!("unknown task `{task}`"));
+    }
+    let code = random_token()[..20].to_owned();
+    if let Ok(mut invites) = state.invites.lock() {
+        invites.insert(code.clone(), invite);
+    }
+    let path = format!("/?invite={code}");
+    (StatusCode::CREATED, Json(InviteCreated { code, path })).into_response()
+}
+
+async fn admin_invites(State(state): State<Arc<AppState>>, headers: HeaderMap) -> Response {
+    if let Err(r) = admin(&state, &headers) {
+        return r;
+    }
+    let invites: Vec<serde_json::Value> = state
+        .invites
+        .lock()
+        .map(|i| i.iter().map(|(code, inv)| serde_json::json!({ "code": code, "invite": inv })).collect())
+        .unwrap_or_default();
+    Json(invites).into_response()
 }
 
 async fn admin_episodes(State(state): State<Arc<AppState>>, headers: HeaderMap) -> Response {

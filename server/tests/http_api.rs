@@ -221,3 +221,24 @@ async fn a_session_its_operator_left_is_ended_after_the_grace_period_and_one_tha
     assert_eq!(finished, 1, "the left session's episode was finished");
     tokio::task::spawn_blocking(move || state.close_all()).await.expect("closed");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_invite_names_the_operator_and_is_used_up() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let (app, state) = app(dir.path(), 4);
+    let invite = r#"{"operator":"invited one","task":"table-cleanup-to-sink","uses":1}"#;
+    assert_eq!(call(&app, "POST", "/api/admin/invites", None, invite).await.0, StatusCode::UNAUTHORIZED);
+    let (status, created) = call(&app, "POST", "/api/admin/invites", Some("admin-secret"), invite).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let code = created["code"].as_str().expect("code").to_owned();
+    assert_eq!(created["path"], format!("/?invite={code}"));
+    let open = format!(r#"{{"invite":"{code}"}}"#);
+    let (status, session) = call(&app, "POST", "/api/sessions", None, &open).await;
+    assert_eq!(status, StatusCode::CREATED, "{session}");
+    let (_, sessions) = call(&app, "GET", "/api/admin/sessions", Some("admin-secret"), "").await;
+    assert_eq!(sessions[0]["operator"], "invited one");
+    assert_eq!(sessions[0]["task"], "table-cleanup-to-sink");
+    let (status, body) = call(&app, "POST", "/api/sessions", None, &open).await;
+    assert!(status == StatusCode::FORBIDDEN && body["error"].as_str().expect("error").contains("used up"), "{body}");
+    tokio::task::spawn_blocking(move || state.close_all()).await.expect("closed");
+}
