@@ -484,3 +484,26 @@ fn a_full_disk_is_reported_with_the_file_not_a_panic() {
         .count();
     assert_eq!(finished, 0);
 }
+
+#[test]
+fn a_blown_up_simulation_is_refused_and_the_steps_before_it_survive() {
+    let dir = tempdir();
+    let path = dir.path().join("nan.mcap");
+    let mut env = Env::new(EnvConfig::new("lift-bowl"), 6).expect("env");
+    let first = env.observe();
+    let mut writer = EpisodeWriter::create(&path, &env, Source::Expert, &first).expect("writer");
+    for i in 0..21 {
+        let outcome = env.step(&exercise_action(i)).expect("step");
+        writer.record(&env, &exercise_action(i), None, &outcome).expect("record");
+    }
+    let outcome = env.step(&exercise_action(21)).expect("step");
+    let bowl = env.scene().body("bowl").expect("bowl");
+    let nan = momart_sim::rapier3d::math::Vector::new(f32::NAN, 0.0, 0.0);
+    env.world_mut().bodies[bowl].set_translation(nan, false);
+    let e = writer.record(&env, &exercise_action(21), None, &outcome).expect_err("NaN");
+    assert!(e.to_string().contains("non-finite value at step 22"), "{e}");
+    drop(writer);
+    let recovery = recover_partial(&episode::partial_path(&path)).expect("recover");
+    assert_eq!(recovery.steps, 21);
+    assert!(dataset::verify_replay(&read_episode(&path).expect("read")).expect("replay").verified());
+}

@@ -218,6 +218,17 @@ impl EpisodeWriter {
     fn observation(&mut self, env: &Env, observation: &Observation) -> EpisodeResult<()> {
         let c = self.channels;
         let step = env.step_count();
+        // JSON has no NaN: a blown-up simulation is refused here, leaving the steps before it in
+        // the partial file, rather than written as a finished file that does not read back.
+        let lowdim = LowDimRecord::of(env);
+        let p = &lowdim.proprio;
+        let values = p.head_joints.iter().chain(&p.ee_position).chain(&p.ee_quaternion).chain(&p.base_velocity);
+        if !values.chain(&lowdim.base_pose).chain(&lowdim.object).chain(&observation.scan).all(|v| v.is_finite()) {
+            return Err(EpisodeError::Usage {
+                path: self.partial.clone(),
+                reason: format!("the simulation produced a non-finite value at step {step}"),
+            });
+        }
         use topics::frames::{HEAD_CAMERA, WRIST_CAMERA};
         if !observation.head.rgb.is_empty() {
             self.encode(c.head_rgb, step, &messages::rgb_image(&observation.head, HEAD_CAMERA, step))?;
@@ -232,7 +243,6 @@ impl EpisodeWriter {
             self.stats.push("scan", &observation.scan);
         }
         self.encode(c.tf, step, &messages::frame_transforms(env, step))?;
-        let lowdim = LowDimRecord::of(env);
         self.stats.push("proprio", &lowdim.proprio.proprio_vector());
         self.stats.push("proprio_nav", &lowdim.proprio.base_velocity);
         self.stats.push("gt_nav", &lowdim.gt_nav());
