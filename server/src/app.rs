@@ -114,9 +114,18 @@ fn seed_now() -> u64 {
 }
 
 fn random_token() -> String {
-    use rand::Rng as _;
-    let mut rng = rand::rng();
-    (0..32).map(|_| format!("{:02x}", rng.random::<u8>())).collect()
+    crate::random_hex(32)
+}
+
+/// An operator name is 1 to [`MAX_OPERATOR_CHARS`] printable characters.
+fn check_operator(name: &str) -> Result<(), Response> {
+    if name.is_empty() || name.chars().count() > MAX_OPERATOR_CHARS || name.chars().any(char::is_control) {
+        return Err(error(
+            StatusCode::BAD_REQUEST,
+            format!("an operator name is 1 to {MAX_OPERATOR_CHARS} printable characters"),
+        ));
+    }
+    Ok(())
 }
 
 /// The router.
@@ -234,11 +243,8 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
         Err(e) => return error(StatusCode::BAD_REQUEST, e.to_string()),
     };
     let operator = request.operator.unwrap_or_default().trim().to_owned();
-    if operator.is_empty() || operator.chars().count() > MAX_OPERATOR_CHARS || operator.chars().any(char::is_control) {
-        return error(
-            StatusCode::BAD_REQUEST,
-            format!("an operator name is 1 to {MAX_OPERATOR_CHARS} printable characters"),
-        );
+    if let Err(r) = check_operator(&operator) {
+        return r;
     }
     let full = state.sessions.lock().map_or(true, |s| s.len() >= state.max_sessions);
     if full {
@@ -307,16 +313,21 @@ fn queued(sent: bool) -> Response {
     }
 }
 
+/// Queues one protocol message for the session `id`.
+fn forward(state: &AppState, id: &str, headers: &HeaderMap, message: Inbound) -> Response {
+    match with_session(state, id, headers, |e| e.runner.send(message)) {
+        Ok(sent) => queued(sent),
+        Err(r) => r,
+    }
+}
+
 async fn control(
     State(state): State<Arc<AppState>>,
     Path(id): Path<String>,
     headers: HeaderMap,
     body: Bytes,
 ) -> Response {
-    match with_session(&state, &id, &headers, |e| e.runner.send(Inbound::Control(body.to_vec()))) {
-        Ok(sent) => queued(sent),
-        Err(r) => r,
-    }
+    forward(&state, &id, &headers, Inbound::Control(body.to_vec()))
 }
 
 async fn client_event(
@@ -325,10 +336,7 @@ async fn client_event(
     headers: HeaderMap,
     body: Bytes,
 ) -> Response {
-    match with_session(&state, &id, &headers, |e| e.runner.send(Inbound::Event(body.to_vec()))) {
-        Ok(sent) => queued(sent),
-        Err(r) => r,
-    }
+    forward(&state, &id, &headers, Inbound::Event(body.to_vec()))
 }
 
 async fn server_events(State(state): State<Arc<AppState>>, Path(id): Path<String>, headers: HeaderMap) -> Response {
@@ -431,12 +439,8 @@ async fn admin_invite(State(state): State<Arc<AppState>>, headers: HeaderMap, bo
         Ok(i) => i,
         Err(e) => return error(StatusCode::BAD_REQUEST, format!("an invite is {{operator, task, layout, uses}}: {e}")),
     };
-    let name = invite.operator.trim();
-    if name.is_empty() || name.chars().count() > MAX_OPERATOR_CHARS || name.chars().any(char::is_control) {
-        return error(
-            StatusCode::BAD_REQUEST,
-            format!("an operator name is 1 to {MAX_OPERATOR_CHARS} printable characters"),
-        );
+    if let Err(r) = check_operator(invite.operator.trim()) {
+        return r;
     }
     if let Some(task) = &invite.task
         && !momart_sim::MOMART_TASKS.contains(&task.as_str())

@@ -30,9 +30,7 @@ pub fn admin_token(config: &config::ServerConfig) -> anyhow::Result<String> {
     if let Ok(token) = std::fs::read_to_string(&path) {
         return Ok(token.trim().to_owned());
     }
-    use rand::Rng as _;
-    let mut rng = rand::rng();
-    let token: String = (0..24).map(|_| format!("{:02x}", rng.random::<u8>())).collect();
+    let token = random_hex(24);
     std::fs::create_dir_all(&config.data_dir)?;
     std::fs::write(&path, &token).with_context(|| format!("cannot write {}", path.display()))?;
     println!("momart-server: the admin token is in {}", path.display());
@@ -46,4 +44,11 @@ pub fn lan_address() -> String {
         .and_then(|s| s.connect("192.0.2.1:9").map(|_| s))
         .and_then(|s| s.local_addr())
         .map_or_else(|_| "localhost".to_owned(), |a| a.ip().to_string())
+}
+
+/// `bytes` random bytes as hex: tokens and ids.
+pub(crate) fn random_hex(bytes: usize) -> String {
+    use rand::Rng as _;
+    let mut rng = rand::rng();
+    (0..bytes).map(|_| format!("{:02x}", rng.random::<u8>())).collect()
 }

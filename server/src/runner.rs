@@ -94,11 +94,8 @@ impl SessionRunner {
     }
 
     /// Stops the thread, which finishes an open episode, and waits for it.
-    pub fn stop(mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
+    pub fn stop(self) {
+        // Dropping does it.
     }
 }
 

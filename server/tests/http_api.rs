@@ -176,7 +176,9 @@ fn ctrl_c_finishes_the_open_episodes() {
     let (id, token) = (body["id"].as_str().expect("id"), body["token"].as_str().expect("token"));
     request("POST", &format!("/api/sessions/{id}/events"), Some(token), r#"{"v":1,"type":"episode_start"}"#);
     std::thread::sleep(Duration::from_millis(500));
-    let status = std::process::Command::new("kill").args(["-INT", &server.id().to_string()]).status().expect("kill");
+    // bash's own `kill`: a fresh machine may lack procps' /bin/kill.
+    let status =
+        std::process::Command::new("bash").arg("-c").arg(format!("kill -INT {}", server.id())).status().expect("kill");
     assert!(status.success());
     assert!(server.wait().expect("wait").success(), "a clean exit");
     let episodes = dir.path().join("episodes");

@@ -120,11 +120,6 @@ impl Session {
         &self.env
     }
 
-    /// Mutable env access, for rendering.
-    pub fn env_mut(&mut self) -> &mut Env {
-        &mut self.env
-    }
-
     /// Whether an episode is being recorded.
     pub fn recording(&self) -> bool {
         self.recording.is_some()

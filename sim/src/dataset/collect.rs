@@ -131,7 +131,7 @@ fn collect_one(plan: &CollectPlan, seed: u64) -> DatasetResult<CollectedEpisode>
 }
 
 /// Runs the scripted demonstrator on `task` with `seed` and records it to `path`.
-pub(crate) fn record_expert(
+fn record_expert(
     path: &Path,
     task: &str,
     layout: Layout,

@@ -8,6 +8,7 @@ use rapier3d::math::{Pose, Rotation};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::stats::StatsSet;
 use super::{step_time_ns, topics::frames};
 use crate::render::{CameraIntrinsics, RgbdFrame};
 use crate::{Env, LaserConfig, Proprioception, kitchen::names};
@@ -29,6 +30,12 @@ pub struct LowDimRecord {
 impl LowDimRecord {
     /// The env's low-dimensional state now.
     pub fn of(env: &Env) -> Self {
+        Self::with_proprio(env, env.proprioception())
+    }
+
+    /// The env's low-dimensional state now, its proprioception already known (from the step's
+    /// observation).
+    pub(crate) fn with_proprio(env: &Env, proprio: Proprioception) -> Self {
         let base = env.world().bodies[env.robot().base].position();
         let forward = base.rotation * rapier3d::math::Vector::X;
         let object = env.scene().body(names::BOWL).map_or([0.0; 7], |b| {
@@ -39,10 +46,18 @@ impl LowDimRecord {
         });
         Self {
             step: env.step_count(),
-            proprio: env.proprioception(),
+            proprio,
             base_pose: [base.translation.x, base.translation.y, forward.y.atan2(forward.x)],
             object,
         }
+    }
+
+    /// Adds this step's keys to the dataset statistics.
+    pub(crate) fn add_to(&self, stats: &mut StatsSet) {
+        stats.push("proprio", &self.proprio.proprio_vector());
+        stats.push("proprio_nav", &self.proprio.base_velocity);
+        stats.push("gt_nav", &self.gt_nav());
+        stats.push("object", &self.object);
     }
 
     /// robomimic's `gt_nav`: x, y, sin yaw, cos yaw.
@@ -91,30 +106,34 @@ pub(crate) fn timestamp(step: u32) -> Timestamp {
     Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
 }
 
-/// The colour half of a frame.
-pub(crate) fn rgb_image(frame: &RgbdFrame, frame_id: &str, step: u32) -> RawImage {
+/// A frame's pixels as a `RawImage` of `encoding`, `bytes_per_pixel` wide.
+fn raw_image(
+    frame: &RgbdFrame,
+    frame_id: &str,
+    step: u32,
+    encoding: &str,
+    bytes_per_pixel: u32,
+    data: Vec<u8>,
+) -> RawImage {
     RawImage {
         timestamp: Some(timestamp(step)),
         frame_id: frame_id.to_owned(),
         width: frame.width,
         height: frame.height,
-        encoding: "rgb8".into(),
-        step: frame.width * 3,
-        data: frame.rgb.clone().into(),
+        encoding: encoding.into(),
+        step: frame.width * bytes_per_pixel,
+        data: data.into(),
     }
+}
+
+/// The colour half of a frame.
+pub(crate) fn rgb_image(frame: &RgbdFrame, frame_id: &str, step: u32) -> RawImage {
+    raw_image(frame, frame_id, step, "rgb8", 3, frame.rgb.clone())
 }
 
 /// The depth half of a frame, metres as little-endian f32.
 pub(crate) fn depth_image(frame: &RgbdFrame, frame_id: &str, step: u32) -> RawImage {
-    RawImage {
-        timestamp: Some(timestamp(step)),
-        frame_id: frame_id.to_owned(),
-        width: frame.width,
-        height: frame.height,
-        encoding: "32FC1".into(),
-        step: frame.width * 4,
-        data: frame.depth.iter().flat_map(|d| d.to_le_bytes()).collect::<Vec<u8>>().into(),
-    }
+    raw_image(frame, frame_id, step, "32FC1", 4, frame.depth.iter().flat_map(|d| d.to_le_bytes()).collect())
 }
 
 /// Colour pixels of a recorded `rgb8` image.

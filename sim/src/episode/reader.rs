@@ -13,17 +13,6 @@ use super::{EpisodeError, EpisodeResult, FORMAT_VERSION, PARTIAL_SUFFIX, topics}
 use crate::SimState;
 use crate::render::RgbdFrame;
 
-/// One message as stored: its topic, log time (ns) and encoded bytes.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct RecordedMessage {
-    /// Channel topic.
-    pub topic: String,
-    /// Log time in ns since the episode started.
-    pub log_time: u64,
-    /// The encoded message.
-    pub data: Vec<u8>,
-}
-
 /// A whole episode, decoded: step `t` of every per-step vector is the observation at step `t`
 /// (0 is after the reset), and `actions[t]` was applied at step `t`.
 #[derive(Clone, Debug, PartialEq)]
@@ -162,22 +151,6 @@ fn read_bytes(path: &Path) -> EpisodeResult<Vec<u8>> {
 /// An episode's metadata, checked as [`read_episode`] checks it, without decoding its messages.
 pub fn read_metadata(path: &Path) -> EpisodeResult<EpisodeMetadata> {
     open(path)
-}
-
-/// Every message of an episode, undecoded, in file order.
-pub fn read_messages(path: &Path) -> EpisodeResult<(EpisodeMetadata, Vec<RecordedMessage>)> {
-    let metadata = open(path)?;
-    let bytes = read_bytes(path)?;
-    let mut out = Vec::new();
-    for message in stream(path, &bytes)? {
-        let message = message.map_err(|e| EpisodeError::corrupt(path, e.to_string()))?;
-        out.push(RecordedMessage {
-            topic: message.channel.topic.clone(),
-            log_time: message.log_time,
-            data: message.data.into_owned(),
-        });
-    }
-    Ok((metadata, out))
 }
 
 fn stream<'a>(path: &Path, bytes: &'a [u8]) -> EpisodeResult<MessageStream<'a>> {

@@ -181,10 +181,7 @@ fn accumulate(
         }
         topics::LOWDIM => {
             let o: LowDimRecord = serde_json::from_slice(&m.data).map_err(|e| corrupt(&e))?;
-            stats.push("proprio", &o.proprio.proprio_vector());
-            stats.push("proprio_nav", &o.proprio.base_velocity);
-            stats.push("gt_nav", &o.gt_nav());
-            stats.push("object", &o.object);
+            o.add_to(stats);
         }
         topics::SCAN => {
             let s = LaserScan::decode(&m.data[..]).map_err(|e| corrupt(&e))?;

@@ -147,11 +147,6 @@ impl EpisodeWriter {
         &self.partial
     }
 
-    /// Actions recorded so far.
-    pub fn steps(&self) -> u32 {
-        self.steps
-    }
-
     /// Records one step: `action` was applied to the env (with the operator's raw `input`, if a
     /// human drove), giving `outcome`. Call it right after `Env::step`.
     pub fn record(
@@ -220,7 +215,7 @@ impl EpisodeWriter {
         let step = env.step_count();
         // JSON has no NaN: a blown-up simulation is refused here, leaving the steps before it in
         // the partial file, rather than written as a finished file that does not read back.
-        let lowdim = LowDimRecord::of(env);
+        let lowdim = LowDimRecord::with_proprio(env, observation.proprio);
         let p = &lowdim.proprio;
         let values = p.head_joints.iter().chain(&p.ee_position).chain(&p.ee_quaternion).chain(&p.base_velocity);
         if !values.chain(&lowdim.base_pose).chain(&lowdim.object).chain(&observation.scan).all(|v| v.is_finite()) {
@@ -243,10 +238,7 @@ impl EpisodeWriter {
             self.stats.push("scan", &observation.scan);
         }
         self.encode(c.tf, step, &messages::frame_transforms(env, step))?;
-        self.stats.push("proprio", &lowdim.proprio.proprio_vector());
-        self.stats.push("proprio_nav", &lowdim.proprio.base_velocity);
-        self.stats.push("gt_nav", &lowdim.gt_nav());
-        self.stats.push("object", &lowdim.object);
+        lowdim.add_to(&mut self.stats);
         self.json(c.lowdim, step, &lowdim)
     }
 

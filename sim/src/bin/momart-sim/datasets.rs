@@ -162,9 +162,8 @@ pub fn replay(path: &Path, verify: bool, render: Option<&Path>, size: Option<[u3
     let report = match render {
         Some(out) => {
             let [w, h] = size.unwrap_or(data.metadata.header.camera_size);
-            let mut camera = data.metadata.header.env_config.camera;
-            (camera.width, camera.height) = (w, h);
-            dataset::render_replay(&data, CameraIntrinsics { width: w, height: h, ..camera }, out)?
+            let camera = CameraIntrinsics { width: w, height: h, ..data.metadata.header.env_config.camera };
+            dataset::render_replay(&data, camera, out)?
         }
         None => dataset::verify_replay(&data)?,
     };
