@@ -30,10 +30,15 @@ use axum::routing::{delete, get, post};
 use serde::{Deserialize, Serialize};
 
 use crate::protocol::MAX_MESSAGE_BYTES;
-use crate::runner::{Inbound, SessionRunner};
+use crate::link::{IceServer, LinkError, LinkSettings, WebRtcLink};
+use crate::runner::{Inbound, SessionRunner, VideoConfig};
 use crate::session::{Session, SessionConfig};
 use crate::teleop::MapperConfig;
 use momart_sim::Layout;
+use momart_sim::render::CameraIntrinsics;
+
+/// Largest WebRTC offer (SDP with two video sections and data channels is a few KiB).
+const MAX_OFFER_BYTES: usize = 64 * 1024;
 
 /// Longest operator name.
 const MAX_OPERATOR_CHARS: usize = 64;
@@ -47,27 +52,55 @@ struct Entry {
     runner: SessionRunner,
 }
 
+/// What the handlers are set up with.
+#[derive(Clone, Debug)]
+pub struct AppOptions {
+    /// Where episodes are recorded.
+    pub episodes_dir: PathBuf,
+    /// Most sessions at once.
+    pub max_sessions: usize,
+    /// Token of the admin endpoints.
+    pub admin_token: String,
+    /// A shorter episode limit than the tasks' horizons.
+    pub max_steps: Option<u32>,
+    /// What operators are shown.
+    pub video: VideoConfig,
+    /// How WebRTC links are made.
+    pub link: LinkSettings,
+}
+
+impl AppOptions {
+    /// The defaults: 6 sessions, a 640x480 head view and a 320x240 wrist view.
+    pub fn new(episodes_dir: PathBuf, admin_token: String) -> Self {
+        Self {
+            episodes_dir,
+            max_sessions: 6,
+            admin_token,
+            max_steps: None,
+            video: VideoConfig {
+                head: CameraIntrinsics::fetch_head(640, 480),
+                wrist: Some(CameraIntrinsics::fetch_head(320, 240)),
+            },
+            link: LinkSettings::default(),
+        }
+    }
+}
+
 /// Shared state of the handlers.
 pub struct AppState {
     sessions: Mutex<HashMap<String, Entry>>,
-    max_sessions: usize,
-    episodes_dir: PathBuf,
-    admin_token: String,
-    max_steps: Option<u32>,
+    options: AppOptions,
     next_seed: AtomicU64,
     refused: AtomicU64,
     invites: Mutex<HashMap<String, Invite>>,
 }
 
 impl AppState {
-    /// State for a server recording to `episodes_dir`.
-    pub fn new(episodes_dir: PathBuf, max_sessions: usize, admin_token: String, max_steps: Option<u32>) -> Self {
+    /// State for a server set up with `options`.
+    pub fn new(options: AppOptions) -> Self {
         Self {
             sessions: Mutex::new(HashMap::new()),
-            max_sessions,
-            episodes_dir,
-            admin_token,
-            max_steps,
+            options,
             next_seed: AtomicU64::new(seed_now()),
             refused: AtomicU64::new(0),
             invites: Mutex::new(HashMap::new()),
@@ -136,6 +169,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/api/tasks", get(tasks))
         .route("/api/sessions", post(create_session))
         .route("/api/sessions/{id}", delete(end_session))
+        .route("/api/sessions/{id}/offer", post(offer).layer(DefaultBodyLimit::max(MAX_OFFER_BYTES)))
         .route("/api/sessions/{id}/control", post(control))
         .route("/api/sessions/{id}/events", post(client_event).get(server_events))
         .route("/api/admin/sessions", get(admin_sessions))
@@ -210,6 +244,8 @@ fn one() -> u32 {
 struct SessionCreated {
     id: String,
     token: String,
+    /// The STUN/TURN servers the page's peer connection should use.
+    ice_servers: Vec<IceServer>,
 }
 
 async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
@@ -246,22 +282,23 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
     if let Err(r) = check_operator(&operator) {
         return r;
     }
-    let full = state.sessions.lock().map_or(true, |s| s.len() >= state.max_sessions);
+    let full = state.sessions.lock().map_or(true, |s| s.len() >= state.options.max_sessions);
     if full {
         state.refused.fetch_add(1, Ordering::Relaxed);
         return error(
             StatusCode::SERVICE_UNAVAILABLE,
-            format!("the server is full ({} sessions); try again later", state.max_sessions),
+            format!("the server is full ({} sessions); try again later", state.options.max_sessions),
         );
     }
     let config = SessionConfig {
         task: task.clone(),
         layout,
         operator: operator.clone(),
-        episodes_dir: state.episodes_dir.clone(),
+        episodes_dir: state.options.episodes_dir.clone(),
         first_seed: state.next_seed.fetch_add(1000, Ordering::Relaxed),
-        max_steps: state.max_steps,
+        max_steps: state.options.max_steps,
         mapper: MapperConfig::default(),
+        view: state.options.video.head,
     };
     // Building the Env takes a few milliseconds of CPU: not on the async workers.
     let session = match tokio::task::spawn_blocking(move || Session::new(config)).await {
@@ -271,13 +308,13 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
     };
     let id = random_token()[..16].to_owned();
     let token = random_token();
-    let runner = match SessionRunner::start(session, format!("session-{id}")) {
+    let runner = match SessionRunner::start(session, format!("session-{id}"), state.options.video) {
         Ok(r) => r,
-        Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot start a session thread: {e}")),
+        Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot start a session: {e}")),
     };
     let entry = Entry { token: token.clone(), operator, task, layout, runner };
     match state.sessions.lock() {
-        Ok(mut sessions) if sessions.len() < state.max_sessions => {
+        Ok(mut sessions) if sessions.len() < state.options.max_sessions => {
             sessions.insert(id.clone(), entry);
         }
         _ => {
@@ -286,7 +323,8 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
         }
     }
     tracing::info!(%id, "session started");
-    (StatusCode::CREATED, Json(SessionCreated { id, token })).into_response()
+    let ice_servers = state.options.link.ice_servers.clone();
+    (StatusCode::CREATED, Json(SessionCreated { id, token, ice_servers })).into_response()
 }
 
 /// Runs `f` on the session `id` if `headers` carry its token.
@@ -350,6 +388,28 @@ async fn server_events(State(state): State<Arc<AppState>>, Path(id): Path<String
     }
 }
 
+/// WebRTC signaling: the page's offer in, the server's answer out. A new offer for a session
+/// that has a link replaces it (the page reconnected): the session and its episode go on.
+async fn offer(State(state): State<Arc<AppState>>, Path(id): Path<String>, headers: HeaderMap, body: Bytes) -> Response {
+    let handler = match with_session(&state, &id, &headers, |e| e.runner.link_handler()) {
+        Ok(h) => h,
+        Err(r) => return r,
+    };
+    match WebRtcLink::answer(&body, &state.options.link, handler).await {
+        Ok((link, answer)) => {
+            let attached = with_session(&state, &id, &headers, |e| e.runner.attach(link.clone()));
+            if let Err(r) = attached {
+                crate::link::OperatorLink::close(link.as_ref());
+                return r;
+            }
+            tracing::info!(%id, "operator link negotiated");
+            ([(header::CONTENT_TYPE, "application/json")], answer).into_response()
+        }
+        Err(e @ LinkError::BadOffer(_)) => error(StatusCode::BAD_REQUEST, e.to_string()),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, format!("cannot answer the offer: {e}")),
+    }
+}
+
 fn remove(state: &AppState, id: &str) -> Option<Entry> {
     state.sessions.lock().ok()?.remove(id)
 }
@@ -372,7 +432,7 @@ async fn stop_in_background(entry: Option<Entry>) -> Response {
 
 fn admin(state: &AppState, headers: &HeaderMap) -> Result<(), Response> {
     match bearer(headers) {
-        Some(t) if same_token(t, &state.admin_token) => Ok(()),
+        Some(t) if same_token(t, &state.options.admin_token) => Ok(()),
         Some(_) => Err(error(StatusCode::FORBIDDEN, "wrong admin token")),
         None => Err(error(StatusCode::UNAUTHORIZED, "this needs the admin token (Authorization: Bearer)")),
     }
@@ -471,7 +531,7 @@ async fn admin_episodes(State(state): State<Arc<AppState>>, headers: HeaderMap) 
     if let Err(r) = admin(&state, &headers) {
         return r;
     }
-    let dir = state.episodes_dir.clone();
+    let dir = state.options.episodes_dir.clone();
     match tokio::task::spawn_blocking(move || momart_sim::dataset::build_index(&dir)).await {
         Ok(Ok(index)) => Json(index).into_response(),
         Ok(Err(e)) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
@@ -488,7 +548,7 @@ async fn admin_download(State(state): State<Arc<AppState>>, Path(file): Path<Str
     if !valid {
         return error(StatusCode::BAD_REQUEST, "an episode is named like NAME.mcap");
     }
-    match tokio::fs::read(state.episodes_dir.join(&file)).await {
+    match tokio::fs::read(state.options.episodes_dir.join(&file)).await {
         Ok(bytes) => ([(header::CONTENT_TYPE, "application/x-mcap")], bytes).into_response(),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             error(StatusCode::NOT_FOUND, format!("no episode {file}"))

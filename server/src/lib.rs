@@ -12,6 +12,8 @@
 
 pub mod app;
 pub mod config;
+pub mod link;
+pub mod media;
 pub mod protocol;
 pub mod runner;
 pub mod session;

@@ -4,16 +4,15 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context as _;
-use clap::Parser as _;
 use momart_server::app::{AppState, router};
-use momart_server::config::{ServerConfig, TlsMode};
+use momart_server::config::TlsMode;
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .init();
-    let config = ServerConfig::parse();
+    let config = momart_server::config::load()?;
     // ring, not aws-lc-rs: it builds without cmake. (Its missing post-quantum key exchange is
     // what the deprecation is about.)
     #[allow(deprecated)]
@@ -21,7 +20,7 @@ async fn main() -> anyhow::Result<()> {
     std::fs::create_dir_all(config.episodes_dir())
         .with_context(|| format!("cannot create the episodes folder {}", config.episodes_dir().display()))?;
     let admin_token = momart_server::admin_token(&config)?;
-    let state = Arc::new(AppState::new(config.episodes_dir(), config.max_sessions, admin_token, config.max_steps));
+    let state = Arc::new(AppState::new(config.app_options(admin_token)?));
     let app = router(state.clone());
     let grace = Duration::from_secs(config.grace_seconds);
     let reaper = state.clone();

@@ -1,4 +1,7 @@
-//! Runs a [`Session`] on its own thread at 20 Hz, fed by a bounded inbox.
+//! Runs a [`Session`] on its own thread at 20 Hz, fed by a bounded inbox. While an operator's
+//! link is connected it renders the operator's views each tick and hands them to the video
+//! encoders (each on its own thread); server events go to the link and to an outbox that the
+//! HTTPS twin of the events channel reads.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -7,6 +10,10 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use momart_sim::render::{CameraIntrinsics, RgbdFrame};
+
+use crate::link::{LinkHandler, LinkState, OperatorLink, VideoTrack};
+use crate::media::{EncodeError, EncoderSettings, VideoStats, VideoStream};
 use crate::protocol::ServerEvent;
 use crate::session::{Session, SessionCounters};
 
@@ -16,6 +23,8 @@ const INBOX: usize = 256;
 const OUTBOX: usize = 1024;
 /// One tick.
 pub const TICK: Duration = Duration::from_millis(50);
+/// Ticks between two `latency` events.
+const LATENCY_EVERY: u64 = 20;
 
 /// Something for the session thread.
 #[derive(Debug)]
@@ -26,10 +35,24 @@ pub enum Inbound {
     Event(Vec<u8>),
 }
 
+/// What the operator is shown.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VideoConfig {
+    /// The head camera's view (its size is the head track's).
+    pub head: CameraIntrinsics,
+    /// The wrist camera's view, or none.
+    pub wrist: Option<CameraIntrinsics>,
+}
+
+/// The link the session streams to, replaced when the page reconnects.
+type LinkSlot = Arc<Mutex<Option<Arc<dyn OperatorLink>>>>;
+
 /// What the server keeps of a running session.
 pub struct SessionRunner {
     inbox: SyncSender<(Inbound, Instant)>,
     outbox: Arc<Mutex<VecDeque<ServerEvent>>>,
+    link: LinkSlot,
+    keyframes: Arc<[AtomicBool; 2]>,
     stop: Arc<AtomicBool>,
     stats: Arc<RunnerStats>,
     thread: Option<JoinHandle<()>>,
@@ -42,8 +65,14 @@ pub struct RunnerStats {
     pub ticks: AtomicU64,
     /// Ticks that started later than one tick after their deadline.
     pub deadline_misses: AtomicU64,
-    /// Sum of the tick durations (µs).
+    /// Sum of the tick durations (µs), rendering included.
     pub tick_micros: AtomicU64,
+    /// Sum of the time spent rendering the operator's views (µs).
+    pub render_micros: AtomicU64,
+    /// Ticks whose views were rendered.
+    pub renders: AtomicU64,
+    /// Messages from the link dropped because the inbox was full.
+    pub inbox_full: AtomicU64,
     /// The session's counters at the last tick.
     pub counters: Mutex<SessionCounters>,
     /// Whether an episode is being recorded.
@@ -52,6 +81,8 @@ pub struct RunnerStats {
     pub last_error: Mutex<Option<String>>,
     /// When the last message arrived (or the session started).
     pub last_message: Mutex<Option<Instant>>,
+    /// The encoders' figures, head first.
+    pub video: Vec<Arc<VideoStats>>,
 }
 
 impl RunnerStats {
@@ -61,18 +92,77 @@ impl RunnerStats {
     }
 }
 
+/// Hands a link's messages to the session thread.
+struct Inlet {
+    inbox: SyncSender<(Inbound, Instant)>,
+    keyframes: Arc<[AtomicBool; 2]>,
+    stats: Arc<RunnerStats>,
+}
+
+impl Inlet {
+    fn send(&self, message: Inbound) {
+        if self.inbox.try_send((message, Instant::now())).is_err() {
+            self.stats.inbox_full.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+impl LinkHandler for Inlet {
+    fn on_control(&self, bytes: Vec<u8>) {
+        self.send(Inbound::Control(bytes));
+    }
+
+    fn on_event(&self, bytes: Vec<u8>) {
+        self.send(Inbound::Event(bytes));
+    }
+
+    fn on_keyframe_request(&self, track: VideoTrack) {
+        self.keyframes[track as usize].store(true, Ordering::Relaxed);
+    }
+}
+
 impl SessionRunner {
-    /// Starts `session` on its own thread.
-    pub fn start(session: Session, name: String) -> std::io::Result<Self> {
+    /// Starts `session` on its own thread, with encoders for `video`.
+    pub fn start(session: Session, name: String, video: VideoConfig) -> Result<Self, RunnerError> {
         let (inbox, rx) = sync_channel(INBOX);
         let outbox = Arc::new(Mutex::new(VecDeque::new()));
         let stop = Arc::new(AtomicBool::new(false));
-        let stats = Arc::new(RunnerStats { last_message: Mutex::new(Some(Instant::now())), ..Default::default() });
+        let link: LinkSlot = Arc::new(Mutex::new(None));
+        let keyframes = Arc::new([AtomicBool::new(false), AtomicBool::new(false)]);
+        let mut views = vec![(VideoTrack::Head, video.head)];
+        views.extend(video.wrist.map(|k| (VideoTrack::Wrist, k)));
+        let mut streams = Vec::new();
+        for (track, k) in views {
+            let link = link.clone();
+            let sink = Box::new(move |frame, captured| {
+                let current = link.lock().ok().and_then(|l| l.clone());
+                if let Some(l) = current {
+                    l.send_video(track, frame, captured);
+                }
+            });
+            let stream =
+                VideoStream::start(format!("{name}-{}", track.id()), EncoderSettings::for_view(k.width, k.height), sink)?;
+            streams.push((track, k, stream));
+        }
+        let stats = Arc::new(RunnerStats {
+            last_message: Mutex::new(Some(Instant::now())),
+            video: streams.iter().map(|(_, _, s)| s.stats().clone()).collect(),
+            ..Default::default()
+        });
         let thread = {
-            let (outbox, stop, stats) = (outbox.clone(), stop.clone(), stats.clone());
-            std::thread::Builder::new().name(name).spawn(move || run(session, rx, outbox, stop, stats))?
+            let worker = Worker {
+                session,
+                rx,
+                outbox: outbox.clone(),
+                link: link.clone(),
+                keyframes: keyframes.clone(),
+                stop: stop.clone(),
+                stats: stats.clone(),
+                streams,
+            };
+            std::thread::Builder::new().name(name).spawn(move || worker.run()).map_err(RunnerError::Thread)?
         };
-        Ok(Self { inbox, outbox, stop, stats, thread: Some(thread) })
+        Ok(Self { inbox, outbox, link, keyframes, stop, stats, thread: Some(thread) })
     }
 
     /// Queues a message; `false` when the inbox is full or the session has ended.
@@ -81,6 +171,24 @@ impl SessionRunner {
             Ok(()) => true,
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
         }
+    }
+
+    /// What a new link should hand its messages to.
+    pub fn link_handler(&self) -> Arc<dyn LinkHandler> {
+        Arc::new(Inlet { inbox: self.inbox.clone(), keyframes: self.keyframes.clone(), stats: self.stats.clone() })
+    }
+
+    /// Makes `link` the session's link, closing the one it replaces (the page reconnected).
+    pub fn attach(&self, link: Arc<dyn OperatorLink>) {
+        let old = self.link.lock().ok().and_then(|mut slot| slot.replace(link));
+        if let Some(old) = old {
+            old.close();
+        }
+    }
+
+    /// The current link.
+    pub fn link(&self) -> Option<Arc<dyn OperatorLink>> {
+        self.link.lock().ok().and_then(|l| l.clone())
     }
 
     /// Server events since the last call.
@@ -99,62 +207,126 @@ impl SessionRunner {
     }
 }
 
+/// Why a session could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RunnerError {
+    /// An encoder could not be made.
+    #[error(transparent)]
+    Encoder(#[from] EncodeError),
+    /// The thread could not be started.
+    #[error("cannot start a session thread: {0}")]
+    Thread(std::io::Error),
+}
+
 impl Drop for SessionRunner {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
+        if let Some(link) = self.link() {
+            link.close();
+        }
     }
 }
 
-fn run(
-    mut session: Session,
+/// The session thread's state.
+struct Worker {
+    session: Session,
     rx: Receiver<(Inbound, Instant)>,
     outbox: Arc<Mutex<VecDeque<ServerEvent>>>,
+    link: LinkSlot,
+    keyframes: Arc<[AtomicBool; 2]>,
     stop: Arc<AtomicBool>,
     stats: Arc<RunnerStats>,
-) {
-    let mut deadline = Instant::now() + TICK;
-    while !stop.load(Ordering::Relaxed) {
-        while let Ok((message, at)) = rx.try_recv() {
-            if let Ok(mut last) = stats.last_message.lock() {
+    streams: Vec<(VideoTrack, CameraIntrinsics, VideoStream)>,
+}
+
+impl Worker {
+    fn run(mut self) {
+        let mut deadline = Instant::now() + TICK;
+        let (mut head, mut wrist) = (RgbdFrame::default(), RgbdFrame::default());
+        while !self.stop.load(Ordering::Relaxed) {
+            self.take_messages();
+            let started = Instant::now();
+            if started > deadline + TICK {
+                self.stats.deadline_misses.fetch_add(1, Ordering::Relaxed);
+                deadline = started;
+            }
+            if let Err(e) = self.session.tick(started) {
+                tracing::error!(error = %e, "a session's recording stopped");
+                if let Ok(mut last) = self.stats.last_error.lock() {
+                    *last = Some(e.to_string());
+                }
+            }
+            let stepped = Instant::now();
+            let link = self.link.lock().ok().and_then(|l| l.clone());
+            let connected = link.as_ref().is_some_and(|l| l.state() == LinkState::Connected);
+            if connected {
+                self.stream_views(&mut head, &mut wrist, stepped);
+            }
+            let ticks = self.stats.ticks.fetch_add(1, Ordering::Relaxed) + 1;
+            self.stats.tick_micros.fetch_add(started.elapsed().as_micros() as u64, Ordering::Relaxed);
+            self.stats.recording.store(self.session.recording(), Ordering::Relaxed);
+            if let Ok(mut c) = self.stats.counters.lock() {
+                *c = self.session.counters();
+            }
+            let mut events = self.session.drain_events();
+            if let Some(link) = link.as_ref().filter(|_| connected && ticks % LATENCY_EVERY == 0) {
+                events.push(ServerEvent::Latency {
+                    rtt_ms: link.round_trip().map_or(0.0, |d| d.as_secs_f32() * 1000.0),
+                    frame_age_ms: link.frame_age().map_or(0.0, |d| d.as_secs_f32() * 1000.0),
+                });
+            }
+            if let Some(link) = &link {
+                for event in &events {
+                    link.send_event(event.encode());
+                }
+            }
+            if let Ok(mut o) = self.outbox.lock() {
+                o.extend(events);
+                let excess = o.len().saturating_sub(OUTBOX);
+                o.drain(..excess);
+            }
+            deadline += TICK;
+            std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+        }
+        // Encoders first, so no frame goes to a link being closed.
+        self.streams.clear();
+        if let Err(e) = self.session.close() {
+            tracing::error!(error = %e, "could not finish a session's last episode");
+        }
+    }
+
+    fn take_messages(&mut self) {
+        while let Ok((message, at)) = self.rx.try_recv() {
+            if let Ok(mut last) = self.stats.last_message.lock() {
                 *last = Some(at);
             }
             let result = match message {
-                Inbound::Control(bytes) => session.on_control(&bytes, at).map_err(|e| e.to_string()),
-                Inbound::Event(bytes) => session.on_event(&bytes).map_err(|e| e.to_string()),
+                Inbound::Control(bytes) => self.session.on_control(&bytes, at).map_err(|e| e.to_string()),
+                Inbound::Event(bytes) => self.session.on_event(&bytes).map_err(|e| e.to_string()),
             };
             if let Err(e) = result {
                 tracing::debug!(error = %e, "refused a message");
             }
         }
-        let started = Instant::now();
-        if started > deadline + TICK {
-            stats.deadline_misses.fetch_add(1, Ordering::Relaxed);
-            deadline = started;
-        }
-        if let Err(e) = session.tick(started) {
-            tracing::error!(error = %e, "a session's recording stopped");
-            if let Ok(mut last) = stats.last_error.lock() {
-                *last = Some(e.to_string());
-            }
-        }
-        stats.ticks.fetch_add(1, Ordering::Relaxed);
-        stats.tick_micros.fetch_add(started.elapsed().as_micros() as u64, Ordering::Relaxed);
-        stats.recording.store(session.recording(), Ordering::Relaxed);
-        if let Ok(mut c) = stats.counters.lock() {
-            *c = session.counters();
-        }
-        if let Ok(mut o) = outbox.lock() {
-            o.extend(session.drain_events());
-            let excess = o.len().saturating_sub(OUTBOX);
-            o.drain(..excess);
-        }
-        deadline += TICK;
-        std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
     }
-    if let Err(e) = session.close() {
-        tracing::error!(error = %e, "could not finish a session's last episode");
+
+    /// Renders the operator's views of the step that ended at `stepped` and hands them to the
+    /// encoders.
+    fn stream_views(&mut self, head: &mut RgbdFrame, wrist: &mut RgbdFrame, stepped: Instant) {
+        let started = Instant::now();
+        let wrist_k = self.streams.iter().find(|s| s.0 == VideoTrack::Wrist).map(|s| s.1);
+        self.session.render_views(head, wrist_k.as_ref().map(|k| (k, &mut *wrist)));
+        self.stats.render_micros.fetch_add(started.elapsed().as_micros() as u64, Ordering::Relaxed);
+        self.stats.renders.fetch_add(1, Ordering::Relaxed);
+        for (track, _, stream) in &self.streams {
+            if self.keyframes[*track as usize].swap(false, Ordering::Relaxed) {
+                stream.request_keyframe();
+            }
+            let frame = if *track == VideoTrack::Head { &head.rgb } else { &wrist.rgb };
+            stream.push(frame.clone(), stepped);
+        }
     }
 }

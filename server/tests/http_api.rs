@@ -5,11 +5,14 @@ use std::time::Duration;
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
-use momart_server::app::{AppState, router};
+use momart_server::app::{AppOptions, AppState, router};
 use tower::ServiceExt as _;
 
 fn app(dir: &std::path::Path, max_sessions: usize) -> (axum::Router, Arc<AppState>) {
-    let state = Arc::new(AppState::new(dir.join("episodes"), max_sessions, "admin-secret".into(), Some(40)));
+    let mut options = AppOptions::new(dir.join("episodes"), "admin-secret".into());
+    options.max_sessions = max_sessions;
+    options.max_steps = Some(40);
+    let state = Arc::new(AppState::new(options));
     (router(state.clone()), state)
 }
 

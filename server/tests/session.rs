@@ -18,6 +18,7 @@ fn config(dir: &Path) -> SessionConfig {
         first_seed: 11,
         max_steps: Some(60),
         mapper: Default::default(),
+        view: momart_sim::render::CameraIntrinsics::fetch_head(160, 120),
     }
 }
 

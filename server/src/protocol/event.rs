@@ -90,6 +90,10 @@ pub enum ServerEvent {
         recording: bool,
         /// The gripper is closed.
         grasping: bool,
+        /// The base in the kitchen: x, y (m) and heading (rad).
+        base: [f32; 3],
+        /// The hand in the base frame (m).
+        hand: [f32; 3],
     },
     /// Link health.
     Latency {

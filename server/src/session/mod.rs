@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use momart_sim::episode::{EpisodeError, Source};
+use momart_sim::render::{CameraIntrinsics, RgbdFrame};
 use momart_sim::{Env, EnvConfig, Layout, SimError};
 
 use crate::protocol::{ClientEvent, Contact, ControlMessage, ProtocolError, ServerEvent};
@@ -31,6 +32,8 @@ pub struct SessionConfig {
     pub max_steps: Option<u32>,
     /// Input mapping.
     pub mapper: MapperConfig,
+    /// The operator's head-camera view (what is streamed).
+    pub view: CameraIntrinsics,
 }
 
 /// What can end a session's work.
@@ -83,6 +86,7 @@ impl Session {
     pub fn new(config: SessionConfig) -> Result<Self, SessionError> {
         let mut env_config = EnvConfig::new(&config.task);
         env_config.layout = config.layout;
+        env_config.operator_view = config.view;
         let env = Env::new(env_config, config.first_seed)?;
         for dir in [config.episodes_dir.clone(), config.episodes_dir.join(recording::DISCARDED_DIR)] {
             std::fs::create_dir_all(&dir).map_err(|source| SessionError::Io {
@@ -118,6 +122,16 @@ impl Session {
     /// The env (for rendering the operator's view and for tests).
     pub fn env(&self) -> &Env {
         &self.env
+    }
+
+    /// Renders what the operator sees: the head camera at the env's operator-view size and,
+    /// when asked, the wrist camera with `wrist`'s intrinsics.
+    pub fn render_views(&mut self, head: &mut RgbdFrame, wrist: Option<(&CameraIntrinsics, &mut RgbdFrame)>) {
+        self.env.render_operator_view(head);
+        if let Some((k, out)) = wrist {
+            let pose = self.env.robot().wrist_camera.world_pose(&self.env.world().bodies);
+            self.env.render_view(k, pose, out);
+        }
     }
 
     /// Whether an episode is being recorded.
@@ -197,12 +211,7 @@ impl Session {
             self.outbox.push(ServerEvent::Stage { name: (*stage).to_owned(), step: outcome.step });
         }
         if outcome.step % 20 == 0 {
-            self.outbox.push(ServerEvent::Status {
-                step: outcome.step,
-                elapsed_s: outcome.step as f32 / momart_sim::CONTROL_HZ,
-                recording: true,
-                grasping: self.mapper.grasping(),
-            });
+            self.push_status();
         }
         if outcome.success {
             self.outbox.push(ServerEvent::Success { step: outcome.step });
@@ -239,13 +248,23 @@ impl Session {
         } else {
             self.counters.episodes_kept += 1;
         }
-        self.outbox.push(ServerEvent::Status {
-            step: self.env.step_count(),
-            elapsed_s: self.env.step_count() as f32 / momart_sim::CONTROL_HZ,
-            recording: false,
-            grasping: self.mapper.grasping(),
-        });
+        self.push_status();
         Ok(())
+    }
+
+    /// Tells the operator where the episode and the robot are.
+    fn push_status(&mut self) {
+        let base = self.env.world().bodies[self.env.robot().base].position();
+        let forward = base.rotation * momart_sim::rapier3d::math::Vector::X;
+        let step = self.env.step_count();
+        self.outbox.push(ServerEvent::Status {
+            step,
+            elapsed_s: step as f32 / momart_sim::CONTROL_HZ,
+            recording: self.recording.is_some(),
+            grasping: self.mapper.grasping(),
+            base: [base.translation.x, base.translation.y, forward.y.atan2(forward.x)],
+            hand: self.env.proprioception().ee_position,
+        });
     }
 
     /// Ends the session, finishing an open episode so that nothing recorded is lost.
