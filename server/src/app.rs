@@ -29,8 +29,9 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
 use serde::{Deserialize, Serialize};
 
+use crate::link::{IceServer, LinkError, LinkSettings, LinkState, WebRtcLink};
+use crate::metrics::{Gauges, Totals};
 use crate::protocol::MAX_MESSAGE_BYTES;
-use crate::link::{IceServer, LinkError, LinkSettings, WebRtcLink};
 use crate::runner::{Inbound, SessionRunner, VideoConfig};
 use crate::session::{Session, SessionConfig};
 use crate::teleop::MapperConfig;
@@ -93,6 +94,8 @@ pub struct AppState {
     next_seed: AtomicU64,
     refused: AtomicU64,
     invites: Mutex<HashMap<String, Invite>>,
+    /// Figures of the sessions that ended.
+    retired: Mutex<Totals>,
 }
 
 impl AppState {
@@ -104,6 +107,7 @@ impl AppState {
             next_seed: AtomicU64::new(seed_now()),
             refused: AtomicU64::new(0),
             invites: Mutex::new(HashMap::new()),
+            retired: Mutex::new(Totals::default()),
         }
     }
 
@@ -127,7 +131,7 @@ impl AppState {
         let n = idle.len();
         for entry in idle {
             tracing::info!(operator = %entry.operator, "ending a session its operator left");
-            entry.runner.stop();
+            self.retire(entry);
         }
         n
     }
@@ -137,7 +141,18 @@ impl AppState {
         let entries: Vec<Entry> =
             self.sessions.lock().map(|mut s| s.drain().map(|(_, e)| e).collect()).unwrap_or_default();
         for entry in entries {
-            entry.runner.stop();
+            self.retire(entry);
+        }
+    }
+
+    /// Stops a session (finishing its episode) and keeps its figures for `/metrics`.
+    fn retire(&self, entry: Entry) {
+        let stats = entry.runner.stats_handle();
+        let link = entry.runner.link();
+        entry.runner.stop();
+        let last = Totals::of_stopped(&stats, link.as_deref());
+        if let Ok(mut retired) = self.retired.lock() {
+            retired.add(&last);
         }
     }
 }
@@ -390,7 +405,12 @@ async fn server_events(State(state): State<Arc<AppState>>, Path(id): Path<String
 
 /// WebRTC signaling: the page's offer in, the server's answer out. A new offer for a session
 /// that has a link replaces it (the page reconnected): the session and its episode go on.
-async fn offer(State(state): State<Arc<AppState>>, Path(id): Path<String>, headers: HeaderMap, body: Bytes) -> Response {
+async fn offer(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Response {
     let handler = match with_session(&state, &id, &headers, |e| e.runner.link_handler()) {
         Ok(h) => h,
         Err(r) => return r,
@@ -418,13 +438,13 @@ async fn end_session(State(state): State<Arc<AppState>>, Path(id): Path<String>,
     if let Err(r) = with_session(&state, &id, &headers, |_| ()) {
         return r;
     }
-    stop_in_background(remove(&state, &id)).await
+    stop_in_background(state.clone(), remove(&state, &id)).await
 }
 
 /// Stops a session's thread (finishing its episode) off the async workers.
-async fn stop_in_background(entry: Option<Entry>) -> Response {
+async fn stop_in_background(state: Arc<AppState>, entry: Option<Entry>) -> Response {
     let Some(entry) = entry else { return error(StatusCode::NOT_FOUND, "no such session") };
-    match tokio::task::spawn_blocking(move || entry.runner.stop()).await {
+    match tokio::task::spawn_blocking(move || state.retire(entry)).await {
         Ok(()) => StatusCode::NO_CONTENT.into_response(),
         Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
     }
@@ -481,7 +501,7 @@ async fn admin_end_session(State(state): State<Arc<AppState>>, Path(id): Path<St
     if let Err(r) = admin(&state, &headers) {
         return r;
     }
-    stop_in_background(remove(&state, &id)).await
+    stop_in_background(state.clone(), remove(&state, &id)).await
 }
 
 #[derive(Serialize)]
@@ -558,47 +578,23 @@ async fn admin_download(State(state): State<Arc<AppState>>, Path(file): Path<Str
 }
 
 async fn metrics(State(state): State<Arc<AppState>>) -> Response {
-    let mut out = String::new();
-    let (mut ticks, mut misses, mut micros, mut kept, mut bad, mut recording) = (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
-    let sessions = state.sessions.lock().map(|s| {
-        for e in s.values() {
-            let st = e.runner.stats();
-            ticks += st.ticks.load(Ordering::Relaxed);
-            misses += st.deadline_misses.load(Ordering::Relaxed);
-            micros += st.tick_micros.load(Ordering::Relaxed);
-            recording += u64::from(st.recording.load(Ordering::Relaxed));
-            if let Ok(c) = st.counters.lock() {
-                kept += c.episodes_kept;
-                bad += c.bad_messages;
+    let mut totals = state.retired.lock().map(|t| *t).unwrap_or_default();
+    let mut gauges = Gauges { refused: state.refused.load(Ordering::Relaxed), ..Default::default() };
+    let (mut ages, mut trips) = (Vec::new(), Vec::new());
+    if let Ok(sessions) = state.sessions.lock() {
+        gauges.sessions = sessions.len();
+        for e in sessions.values() {
+            totals.add(&Totals::of(&e.runner));
+            gauges.recording += usize::from(e.runner.stats().recording.load(Ordering::Relaxed));
+            if let Some(link) = e.runner.link().filter(|l| l.state() == LinkState::Connected) {
+                gauges.connected += 1;
+                ages.extend(link.frame_age().map(|d| d.as_secs_f64()));
+                trips.extend(link.round_trip().map(|d| d.as_secs_f64()));
             }
         }
-        s.len()
-    });
-    let mut metric = |name: &str, kind: &str, help: &str, value: f64| {
-        out.push_str(&format!("# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {value}\n"));
-    };
-    metric("momart_sessions", "gauge", "Operator sessions running.", sessions.unwrap_or(0) as f64);
-    metric("momart_sessions_recording", "gauge", "Sessions recording an episode.", recording as f64);
-    metric(
-        "momart_sessions_refused_total",
-        "counter",
-        "Sessions refused because the server was full.",
-        state.refused.load(Ordering::Relaxed) as f64,
-    );
-    metric("momart_ticks_total", "counter", "20 Hz ticks run over the running sessions.", ticks as f64);
-    metric(
-        "momart_tick_seconds_total",
-        "counter",
-        "Time spent in ticks (step, record) over the running sessions.",
-        micros as f64 * 1e-6,
-    );
-    metric("momart_deadline_misses_total", "counter", "Ticks that started over a tick late.", misses as f64);
-    metric(
-        "momart_episodes_recorded_total",
-        "counter",
-        "Episodes finished and kept by the running sessions.",
-        kept as f64,
-    );
-    metric("momart_bad_messages_total", "counter", "Operator messages refused by the decoders.", bad as f64);
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out).into_response()
+    }
+    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+    gauges.frame_age_seconds = mean(&ages);
+    gauges.round_trip_seconds = mean(&trips);
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], crate::metrics::render(&totals, &gauges)).into_response()
 }

@@ -148,10 +148,9 @@ pub fn load() -> anyhow::Result<ServerConfig> {
 
 /// The `KEY=value` lines of a config file (`#` comments, quotes as in a shell `.env` file).
 fn read_file(file: &Path) -> anyhow::Result<Vec<(String, String)>> {
-    let entries = dotenvy::from_path_iter(file).with_context(|| format!("cannot read the config file {}", file.display()))?;
-    entries
-        .map(|e| e.with_context(|| format!("a line of {} is not KEY=value", file.display())))
-        .collect()
+    let entries =
+        dotenvy::from_path_iter(file).with_context(|| format!("cannot read the config file {}", file.display()))?;
+    entries.map(|e| e.with_context(|| format!("a line of {} is not KEY=value", file.display()))).collect()
 }
 
 impl ServerConfig {

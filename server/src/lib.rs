@@ -14,6 +14,7 @@ pub mod app;
 pub mod config;
 pub mod link;
 pub mod media;
+pub mod metrics;
 pub mod protocol;
 pub mod runner;
 pub mod session;

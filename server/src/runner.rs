@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use momart_sim::render::{CameraIntrinsics, RgbdFrame};
 
-use crate::link::{LinkHandler, LinkState, OperatorLink, VideoTrack};
+use crate::link::{LinkCounters, LinkHandler, LinkState, OperatorLink, VideoTrack};
 use crate::media::{EncodeError, EncoderSettings, VideoStats, VideoStream};
 use crate::protocol::ServerEvent;
 use crate::session::{Session, SessionCounters};
@@ -83,6 +83,8 @@ pub struct RunnerStats {
     pub last_message: Mutex<Option<Instant>>,
     /// The encoders' figures, head first.
     pub video: Vec<Arc<VideoStats>>,
+    /// What the links this session had before its current one counted.
+    pub earlier_links: Mutex<LinkCounters>,
 }
 
 impl RunnerStats {
@@ -140,8 +142,11 @@ impl SessionRunner {
                     l.send_video(track, frame, captured);
                 }
             });
-            let stream =
-                VideoStream::start(format!("{name}-{}", track.id()), EncoderSettings::for_view(k.width, k.height), sink)?;
+            let stream = VideoStream::start(
+                format!("{name}-{}", track.id()),
+                EncoderSettings::for_view(k.width, k.height),
+                sink,
+            )?;
             streams.push((track, k, stream));
         }
         let stats = Arc::new(RunnerStats {
@@ -183,6 +188,9 @@ impl SessionRunner {
         let old = self.link.lock().ok().and_then(|mut slot| slot.replace(link));
         if let Some(old) = old {
             old.close();
+            if let Ok(mut earlier) = self.stats.earlier_links.lock() {
+                earlier.add(&old.counters());
+            }
         }
     }
 
@@ -199,6 +207,11 @@ impl SessionRunner {
     /// Live figures.
     pub fn stats(&self) -> &RunnerStats {
         &self.stats
+    }
+
+    /// Live figures, kept after the runner stops.
+    pub fn stats_handle(&self) -> Arc<RunnerStats> {
+        self.stats.clone()
     }
 
     /// Stops the thread, which finishes an open episode, and waits for it.

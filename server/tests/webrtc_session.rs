@@ -26,7 +26,9 @@ use rtc::rtp_transceiver::rtp_sender::{RTCPFeedback, RTCRtpCodec, RTCRtpCodecPar
 use rtc::rtp_transceiver::{RTCRtpTransceiverDirection, RTCRtpTransceiverInit};
 use webrtc::data_channel::{DataChannel, DataChannelEvent};
 use webrtc::media_stream::track_remote::{TrackRemote, TrackRemoteEvent};
-use webrtc::peer_connection::{PeerConnection, PeerConnectionBuilder, PeerConnectionEventHandler, RTCIceGatheringState};
+use webrtc::peer_connection::{
+    PeerConnection, PeerConnectionBuilder, PeerConnectionEventHandler, RTCIceGatheringState,
+};
 
 const HEAD: (u32, u32) = (320, 240);
 const WRIST: (u32, u32) = (160, 120);
@@ -153,8 +155,13 @@ impl TestPeer {
         pc.set_local_description(offer).await.expect("local");
         tokio::time::timeout(Duration::from_secs(5), gathered.notified()).await.expect("gathered");
         let offer = pc.local_description().await.expect("offer");
-        let (status, answer) =
-            http.post(&format!("{base}/api/sessions/{id}/offer"), Some(token), &serde_json::to_string(&offer).expect("json")).await;
+        let (status, answer) = http
+            .post(
+                &format!("{base}/api/sessions/{id}/offer"),
+                Some(token),
+                &serde_json::to_string(&offer).expect("json"),
+            )
+            .await;
         assert_eq!(status, 200, "{answer}");
         assert!(answer.contains("H264"), "the answer negotiates H264: {answer}");
         let answer: RTCSessionDescription = serde_json::from_str(&answer).expect("answer");
@@ -219,7 +226,7 @@ mod reqwest_like {
             self.request("GET", path, token, "").await
         }
 
-        async fn request(&self, method: &str, url: &str, token: Option<&str>, body: &str) -> (u16, String) {
+        pub async fn request(&self, method: &str, url: &str, token: Option<&str>, body: &str) -> (u16, String) {
             let path = url.split_once("://").map_or(url, |(_, rest)| &rest[rest.find('/').unwrap_or(0)..]);
             let mut stream = tokio::net::TcpStream::connect(self.addr).await.expect("connect");
             let auth = token.map(|t| format!("Authorization: Bearer {t}\r\n")).unwrap_or_default();
@@ -270,10 +277,12 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
         http.post(&format!("{base}/api/sessions"), None, r#"{"task":"table-cleanup-to-sink","operator":"ada"}"#).await;
     assert_eq!(status, 201, "{body}");
     let created: serde_json::Value = serde_json::from_str(&body).expect("json");
-    let (id, token) = (created["id"].as_str().expect("id").to_owned(), created["token"].as_str().expect("token").to_owned());
+    let (id, token) =
+        (created["id"].as_str().expect("id").to_owned(), created["token"].as_str().expect("token").to_owned());
 
     // A bad offer is refused with a reason.
-    let (status, body) = http.post(&format!("{base}/api/sessions/{id}/offer"), Some(&token), r#"{"type":"answer","sdp":""}"#).await;
+    let (status, body) =
+        http.post(&format!("{base}/api/sessions/{id}/offer"), Some(&token), r#"{"type":"answer","sdp":""}"#).await;
     assert_eq!(status, 400, "{body}");
     let (status, _) = http.post(&format!("{base}/api/sessions/{id}/offer"), Some("wrong"), "{}").await;
     assert_eq!(status, 403);
@@ -286,7 +295,11 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
     .await;
     {
         let seen = peer.seen.lock().expect("seen");
-        assert!(seen.frames["head"].iter().all(|&s| s == (HEAD.0 as usize, HEAD.1 as usize)), "{:?}", seen.frames["head"]);
+        assert!(
+            seen.frames["head"].iter().all(|&s| s == (HEAD.0 as usize, HEAD.1 as usize)),
+            "{:?}",
+            seen.frames["head"]
+        );
         assert!(seen.frames["wrist"].iter().all(|&s| s == (WRIST.0 as usize, WRIST.1 as usize)));
     }
 
@@ -330,13 +343,28 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
     let status = peer.last_status().expect("status");
     let first = peer.seen.lock().expect("seen").events.iter().find(|e| e["type"] == "status").cloned().expect("status");
     assert_eq!(status["grasping"], true, "{status}");
-    assert!(status["base"][0].as_f64() != first["base"][0].as_f64() || status["base"][1].as_f64() != first["base"][1].as_f64(), "the base moved: {first} -> {status}");
+    assert!(
+        status["base"][0].as_f64() != first["base"][0].as_f64()
+            || status["base"][1].as_f64() != first["base"][1].as_f64(),
+        "the base moved: {first} -> {status}"
+    );
     let latency = peer.seen.lock().expect("seen").events.iter().find(|e| e["type"] == "latency").cloned();
     let latency = latency.expect("a latency event");
     assert!(latency["frame_age_ms"].as_f64().is_some_and(|a| a > 0.0 && a < 1000.0), "{latency}");
 
+    // Dead-man: the joystick was held forward, then the page went silent; the base stops.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let stopped = peer.last_status().expect("status");
+    let step = stopped["step"].as_u64();
+    wait_until("a later status", Duration::from_secs(3), || {
+        peer.last_status().is_some_and(|s| s["step"].as_u64() > step)
+    })
+    .await;
+    let later = peer.last_status().expect("status");
+    let silent_steps = (stopped["step"].as_u64().expect("step") as u32)..(later["step"].as_u64().expect("step") as u32);
+
     // The page's link drops and it comes back with a new offer: the same episode goes on.
-    let step_before = status["step"].as_u64().expect("step");
+    let step_before = later["step"].as_u64().expect("step");
     peer.close().await;
     let peer = TestPeer::connect(&http, &base, &id, &token).await;
     for _ in 0..10 {
@@ -363,12 +391,49 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
     let file = dir.path().join("episodes").join(episodes[0]["file"].as_str().expect("file"));
     let data = momart_sim::episode::read_episode(&file).expect("a valid episode");
     assert!(data.actions.len() as u64 > step_before, "{} steps", data.actions.len());
+    let drove = data.actions.iter().filter(|a| a.action[0] > 0.5).count();
+    assert!(drove > 20, "the joystick drove the base for {drove} steps");
+    for a in data.actions.iter().filter(|a| silent_steps.contains(&a.step)) {
+        assert_eq!(
+            &a.action[..2],
+            &[0.0, 0.0],
+            "the base is commanded still while the page is silent (step {})",
+            a.step
+        );
+    }
     let moved = data.lowdim.last().expect("lowdim").base_pose[0] - data.lowdim[0].base_pose[0];
     assert!(moved.abs() > 0.05, "the recorded base moved {moved} m");
     {
         let seen = peer.seen.lock().expect("seen");
-        eprintln!("after reconnect: head frames {}, keyframes {:?}; {} steps recorded, base moved {moved:.2} m; {latency}", seen.frames.get("head").map_or(0, Vec::len), seen.keyframes, data.actions.len());
+        eprintln!(
+            "after reconnect: head frames {}, keyframes {:?}; {} steps recorded, base moved {moved:.2} m; {latency}",
+            seen.frames.get("head").map_or(0, Vec::len),
+            seen.keyframes,
+            data.actions.len()
+        );
     }
+    // The figures, and that ending the session takes none of them back.
+    let metric = |text: &str, name: &str| -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("{name} ")))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {name} in {text}"))
+    };
+    let (_, before) = http.get(&format!("{base}/metrics"), None).await;
+    assert_eq!(metric(&before, "momart_sessions_connected"), 1.0, "{before}");
+    for name in [
+        "momart_frames_encoded_total",
+        "momart_frames_sent_total",
+        "momart_encode_seconds_total",
+        "momart_render_seconds_total",
+    ] {
+        assert!(metric(&before, name) > 0.0, "{name}: {before}");
+    }
+    let (status, _) = http.request("DELETE", &format!("{base}/api/sessions/{id}"), Some(&token), "").await;
+    assert_eq!(status, 204);
+    let (_, after) = http.get(&format!("{base}/metrics"), None).await;
+    assert_eq!(metric(&after, "momart_sessions"), 0.0);
+    assert_eq!(metric(&after, "momart_episodes_recorded_total"), 1.0, "{after}");
+    assert!(metric(&after, "momart_frames_sent_total") >= metric(&before, "momart_frames_sent_total"));
     peer.close().await;
-    tokio::task::spawn_blocking(move || state.close_all()).await.expect("close");
 }

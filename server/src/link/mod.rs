@@ -84,3 +84,13 @@ pub struct LinkCounters {
     /// Data-channel messages refused before decoding (over the size limit, unknown channel).
     pub messages_refused: u64,
 }
+
+impl LinkCounters {
+    /// Adds `other`'s counts.
+    pub fn add(&mut self, other: &LinkCounters) {
+        self.frames_sent += other.frames_sent;
+        self.frames_dropped += other.frames_dropped;
+        self.events_dropped += other.events_dropped;
+        self.messages_refused += other.messages_refused;
+    }
+}

@@ -31,8 +31,8 @@ use webrtc::peer_connection::{
 };
 use webrtc::rtp_transceiver::RtpSender;
 
-use super::keyframe_requests::is_keyframe_request;
 use super::keyframe_requests::KeyframeRequests;
+use super::keyframe_requests::is_keyframe_request;
 use super::{LinkCounters, LinkHandler, LinkState, OperatorLink, VideoTrack};
 use crate::media::EncodedFrame;
 use crate::protocol::MAX_MESSAGE_BYTES;
@@ -244,7 +244,11 @@ impl WebRtcLink {
         let ice_servers = settings
             .ice_servers
             .iter()
-            .map(|s| RTCIceServer { urls: s.urls.clone(), username: s.username.clone(), credential: s.credential.clone() })
+            .map(|s| RTCIceServer {
+                urls: s.urls.clone(),
+                username: s.username.clone(),
+                credential: s.credential.clone(),
+            })
             .collect();
         let shared = Arc::new(Shared {
             state: AtomicU8::new(0),
@@ -343,7 +347,11 @@ async fn write_video(
             shared.counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
             continue;
         };
-        let sample = Sample { data: Bytes::from(frame.data), duration: Duration::from_millis(50), ..Sample::new(Instant::now()) };
+        let sample = Sample {
+            data: Bytes::from(frame.data),
+            duration: Duration::from_millis(50),
+            ..Sample::new(Instant::now())
+        };
         match local.sample_writer(*ssrc, payload_type).write_sample(&sample).await {
             Ok(()) => {
                 shared.counters.frames_sent.fetch_add(1, Ordering::Relaxed);

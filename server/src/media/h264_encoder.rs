@@ -112,7 +112,8 @@ impl H264Encoder {
             return Err(EncodeError::FrameSize { width, height, expected, got: rgb.len() });
         }
         let yuv = YUVBuffer::from_rgb_source(RgbSliceU8::new(rgb, (width as usize, height as usize)));
-        let timestamp = openh264::Timestamp::from_millis((self.frames as f64 * 1000.0 / f64::from(self.settings.fps)) as u64);
+        let timestamp =
+            openh264::Timestamp::from_millis((self.frames as f64 * 1000.0 / f64::from(self.settings.fps)) as u64);
         self.frames += 1;
         let stream = self.encoder.encode_at(&yuv, timestamp)?;
         let keyframe = matches!(stream.frame_type(), openh264::encoder::FrameType::IDR);
@@ -143,8 +144,13 @@ mod tests {
                 keyframes.push(i);
             }
             if i == 0 {
-                let types: Vec<u8> = openh264::nal_units(&frame.data).map(|n| n[n.iter().position(|&b| b == 1).unwrap_or(0) + 1] & 0x1f).collect();
-                assert!(types.contains(&7) && types.contains(&8) && types.contains(&5), "first frame NAL types {types:?}");
+                let types: Vec<u8> = openh264::nal_units(&frame.data)
+                    .map(|n| n[n.iter().position(|&b| b == 1).unwrap_or(0) + 1] & 0x1f)
+                    .collect();
+                assert!(
+                    types.contains(&7) && types.contains(&8) && types.contains(&5),
+                    "first frame NAL types {types:?}"
+                );
             }
         }
         assert_eq!(keyframes, vec![0, 5, 10]);

@@ -147,9 +147,13 @@ mod tests {
     fn frames_are_encoded_in_order_and_a_keyframe_request_is_honoured() {
         let (tx, rx) = mpsc::channel();
         let settings = EncoderSettings::for_view(64, 48);
-        let stream = VideoStream::start("test-encoder".into(), settings, Box::new(move |f, _| {
-            let _ = tx.send(f.keyframe);
-        }))
+        let stream = VideoStream::start(
+            "test-encoder".into(),
+            settings,
+            Box::new(move |f, _| {
+                let _ = tx.send(f.keyframe);
+            }),
+        )
         .expect("stream");
         let frame = vec![100u8; 64 * 48 * 3];
         stream.push(frame.clone(), Instant::now());
@@ -169,10 +173,14 @@ mod tests {
         let (gate_tx, gate_rx) = mpsc::channel::<()>();
         let settings = EncoderSettings::for_view(64, 48);
         // The sink blocks until the test lets it go: the encoder is "busy".
-        let stream = VideoStream::start("test-encoder".into(), settings, Box::new(move |_, _| {
-            let _ = tx.send(());
-            let _ = gate_rx.recv();
-        }))
+        let stream = VideoStream::start(
+            "test-encoder".into(),
+            settings,
+            Box::new(move |_, _| {
+                let _ = tx.send(());
+                let _ = gate_rx.recv();
+            }),
+        )
         .expect("stream");
         let frame = vec![50u8; 64 * 48 * 3];
         stream.push(frame.clone(), Instant::now());
