@@ -1,12 +1,14 @@
 //! A session's connection to its operator's page. The session sees only [`OperatorLink`] and
 //! [`LinkHandler`]; WebRTC (webrtc-rs, whose minor versions still break its API) lives in
-//! [`webrtc_link`] alone.
+//! [`webrtc_link`] (and in [`EmulatedPage`], the page's side for tests and benchmarks).
 
+mod emulated_page;
 mod keyframe_requests;
 mod webrtc_link;
 
 use std::time::{Duration, Instant};
 
+pub use emulated_page::{EmulatedPage, PageSeen};
 pub use webrtc_link::{IceServer, LinkError, LinkSettings, WebRtcLink};
 
 use crate::media::EncodedFrame;

@@ -204,7 +204,7 @@ pub struct WebRtcLink {
     events: tokio::sync::mpsc::Sender<Vec<u8>>,
 }
 
-fn h264() -> RTCRtpCodec {
+pub(super) fn h264() -> RTCRtpCodec {
     let feedback = |typ: &str, parameter: &str| RTCPFeedback { typ: typ.into(), parameter: parameter.into() };
     RTCRtpCodec {
         mime_type: MIME_TYPE_H264.to_owned(),
