@@ -107,7 +107,26 @@ fn draw_triangle(k: &CameraIntrinsics, tri: [Vector; 3], rgb: [u8; 3], out: &mut
     for y in min_y..=max_y {
         let py = y as f32 + 0.5;
         let row = (y * w) as usize;
-        for x in min_x..=max_x {
+        // Only the pixels of this row that can be inside: each edge bounds x on one side. The
+        // exact test below still decides every pixel, so the image is the same as testing the
+        // whole bounding box; this only skips pixels that would fail it.
+        let (mut lo, mut hi) = (min_x, max_x);
+        for (a, b) in [(s[1], s[2]), (s[2], s[0]), (s[0], s[1])] {
+            let slope = (b[1] - a[1]) * inv_area.signum();
+            if slope == 0.0 {
+                continue;
+            }
+            let crossing = a[0] + (b[0] - a[0]) * (py - a[1]) / (b[1] - a[1]) - 0.5;
+            if !crossing.is_finite() {
+                continue;
+            }
+            if slope > 0.0 {
+                hi = hi.min(crossing.floor() as i64 + 1);
+            } else {
+                lo = lo.max(crossing.ceil() as i64 - 1);
+            }
+        }
+        for x in lo..=hi {
             let p = [x as f32 + 0.5, py];
             let b0 = edge(s[1], s[2], p) * inv_area;
             let b1 = edge(s[2], s[0], p) * inv_area;
