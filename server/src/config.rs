@@ -123,8 +123,20 @@ impl std::str::FromStr for OptionalViewSize {
 
 /// Reads the settings: flags, environment, and the `--config` file under them.
 pub fn load() -> anyhow::Result<ServerConfig> {
+    let loaded = load_from(std::env::args_os().collect());
+    // `--help`, `--version` and bad flags: clap's own output and exit code.
+    if let Err(e) = &loaded
+        && let Some(clap_error) = e.downcast_ref::<clap::Error>()
+    {
+        clap_error.exit();
+    }
+    loaded
+}
+
+/// [`load`] with these command-line arguments (the first is the program's name).
+pub fn load_from(args: Vec<std::ffi::OsString>) -> anyhow::Result<ServerConfig> {
     use clap::FromArgMatches as _;
-    let config = <ServerConfig as clap::Parser>::parse();
+    let config = <ServerConfig as clap::Parser>::try_parse_from(args.clone())?;
     let Some(file) = &config.config else { return Ok(config) };
     let mut command = ServerConfig::command();
     for (key, value) in read_file(file)? {
@@ -143,7 +155,7 @@ pub fn load() -> anyhow::Result<ServerConfig> {
         let value: &'static str = value.leak();
         command = command.mut_arg(id, |a| a.default_value(value));
     }
-    Ok(ServerConfig::from_arg_matches(&command.get_matches())?)
+    Ok(ServerConfig::from_arg_matches(&command.try_get_matches_from(args)?)?)
 }
 
 /// The `KEY=value` lines of a config file (`#` comments, quotes as in a shell `.env` file).
@@ -180,5 +192,46 @@ impl ServerConfig {
             video: VideoConfig { head, wrist },
             link: LinkSettings { ice_servers, udp_ip: self.webrtc_ip, public_ips: self.public_ips.clone() },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(list: &[&str]) -> Vec<std::ffi::OsString> {
+        std::iter::once("momart-server").chain(list.iter().copied()).map(Into::into).collect()
+    }
+
+    #[test]
+    fn a_config_file_sets_defaults_that_flags_override() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let file = dir.path().join("momart.env");
+        std::fs::write(
+            &file,
+            "# a comment\nMOMART_MAX_SESSIONS=3\nMOMART_VIEW=320x240\nMOMART_ICE_SERVERS=stun:a:3478,turn:b:3478\n",
+        )
+        .expect("write");
+        let path = file.to_str().expect("utf8");
+        let config = load_from(args(&["--config", path])).expect("load");
+        assert_eq!(config.max_sessions, 3);
+        assert_eq!(config.view, ViewSize { width: 320, height: 240 });
+        assert_eq!(config.ice_servers, ["stun:a:3478", "turn:b:3478"]);
+        let config = load_from(args(&["--config", path, "--max-sessions", "5"])).expect("load");
+        assert_eq!(config.max_sessions, 5, "a flag beats the file");
+    }
+
+    #[test]
+    fn a_config_file_with_an_unknown_setting_or_a_bad_value_is_refused() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let file = dir.path().join("momart.env");
+        std::fs::write(&file, "MOMART_MAX_SESSION=3\n").expect("write");
+        let e = load_from(args(&["--config", file.to_str().expect("utf8")])).expect_err("typo");
+        assert!(e.to_string().contains("MOMART_MAX_SESSION") && e.to_string().contains("MOMART_MAX_SESSIONS"), "{e}");
+        std::fs::write(&file, "MOMART_VIEW=641x480\n").expect("write");
+        let e = load_from(args(&["--config", file.to_str().expect("utf8")])).expect_err("odd size");
+        assert!(e.to_string().contains("even"), "{e}");
+        let e = load_from(args(&["--config", "/nonexistent/momart.env"])).expect_err("missing");
+        assert!(e.to_string().contains("/nonexistent/momart.env"), "{e}");
     }
 }

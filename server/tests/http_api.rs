@@ -144,6 +144,15 @@ async fn wrong_tokens_bad_requests_and_a_full_server_get_clear_answers() {
 
 #[test]
 fn ctrl_c_finishes_the_open_episodes() {
+    a_stop_signal_finishes_the_open_episodes("INT");
+}
+
+#[test]
+fn sigterm_finishes_the_open_episodes() {
+    a_stop_signal_finishes_the_open_episodes("TERM");
+}
+
+fn a_stop_signal_finishes_the_open_episodes(signal: &str) {
     let dir = tempfile::tempdir().expect("tmp");
     let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
     let port = listener.local_addr().expect("addr").port();
@@ -180,8 +189,8 @@ fn ctrl_c_finishes_the_open_episodes() {
     request("POST", &format!("/api/sessions/{id}/events"), Some(token), r#"{"v":1,"type":"episode_start"}"#);
     std::thread::sleep(Duration::from_millis(500));
     // bash's own `kill`: a fresh machine may lack procps' /bin/kill.
-    let status =
-        std::process::Command::new("bash").arg("-c").arg(format!("kill -INT {}", server.id())).status().expect("kill");
+    let kill = format!("kill -{signal} {}", server.id());
+    let status = std::process::Command::new("bash").arg("-c").arg(kill).status().expect("kill");
     assert!(status.success());
     assert!(server.wait().expect("wait").success(), "a clean exit");
     let episodes = dir.path().join("episodes");
