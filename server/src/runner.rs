@@ -285,7 +285,7 @@ impl Worker {
                 *c = self.session.counters();
             }
             let mut events = self.session.drain_events();
-            if let Some(link) = link.as_ref().filter(|_| connected && ticks % LATENCY_EVERY == 0) {
+            if let Some(link) = link.as_ref().filter(|_| connected && ticks.is_multiple_of(LATENCY_EVERY)) {
                 events.push(ServerEvent::Latency {
                     rtt_ms: link.round_trip().map_or(0.0, |d| d.as_secs_f32() * 1000.0),
                     frame_age_ms: link.frame_age().map_or(0.0, |d| d.as_secs_f32() * 1000.0),

@@ -120,10 +120,7 @@ impl EmulatedPage {
     /// With `decode`, frames are decoded too (a test checks their size; a load test need not).
     pub async fn start(ip: std::net::IpAddr, decode: bool) -> Result<(Self, String), LinkError> {
         let mut media = MediaEngine::default();
-        media.register_codec(
-            RTCRtpCodecParameters { rtp_codec: h264(), payload_type: 96, ..Default::default() },
-            RtpCodecKind::Video,
-        )?;
+        media.register_codec(RTCRtpCodecParameters { rtp_codec: h264(), payload_type: 96 }, RtpCodecKind::Video)?;
         let registry = register_default_interceptors(Registry::new(), &mut media)?;
         let seen = Arc::new(Mutex::new(PageSeen::default()));
         let gathered = Arc::new(tokio::sync::Notify::new());

@@ -164,10 +164,10 @@ impl PeerConnectionEventHandler for Events {
     async fn on_data_channel(&self, channel: Arc<dyn DataChannel>) {
         let label = channel.label().await.unwrap_or_default();
         let shared = self.0.clone();
-        if label == "events" {
-            if let Ok(mut slot) = shared.events_channel.lock() {
-                *slot = Some(channel.clone());
-            }
+        if label == "events"
+            && let Ok(mut slot) = shared.events_channel.lock()
+        {
+            *slot = Some(channel.clone());
         }
         tokio::spawn(async move {
             while let Some(event) = channel.poll().await {
@@ -230,7 +230,7 @@ impl WebRtcLink {
         }
         let mut media = MediaEngine::default();
         media.register_codec(
-            RTCRtpCodecParameters { rtp_codec: h264(), payload_type: H264_PAYLOAD_TYPE, ..Default::default() },
+            RTCRtpCodecParameters { rtp_codec: h264(), payload_type: H264_PAYLOAD_TYPE },
             RtpCodecKind::Video,
         )?;
         let registry = register_default_interceptors(Registry::new(), &mut media)?;
