@@ -32,6 +32,10 @@ pub struct Totals {
     pub frames_sent: u64,
     /// Frames a link could not take.
     pub frames_dropped: u64,
+    /// Server events a link could not take.
+    pub events_dropped: u64,
+    /// Data-channel messages refused unread (over the size limit, unknown channel).
+    pub messages_refused: u64,
     /// Episodes kept.
     pub episodes_kept: u64,
     /// Episodes discarded by operators.
@@ -68,6 +72,8 @@ impl Totals {
             video_bytes: video(|v| v.bytes.load(Ordering::Relaxed)),
             frames_sent: link.frames_sent,
             frames_dropped: link.frames_dropped,
+            events_dropped: link.events_dropped,
+            messages_refused: link.messages_refused,
             episodes_kept: counters.episodes_kept,
             episodes_discarded: counters.episodes_discarded,
             bad_messages: counters.bad_messages,
@@ -89,6 +95,8 @@ impl Totals {
             video_bytes,
             frames_sent,
             frames_dropped,
+            events_dropped,
+            messages_refused,
             episodes_kept,
             episodes_discarded,
             bad_messages,
@@ -105,6 +113,8 @@ impl Totals {
         self.video_bytes += video_bytes;
         self.frames_sent += frames_sent;
         self.frames_dropped += frames_dropped;
+        self.events_dropped += events_dropped;
+        self.messages_refused += messages_refused;
         self.episodes_kept += episodes_kept;
         self.episodes_discarded += episodes_discarded;
         self.bad_messages += bad_messages;
@@ -186,6 +196,13 @@ pub fn render(totals: &Totals, gauges: &Gauges) -> String {
         t.episodes_discarded as f64,
     );
     metric("momart_bad_messages_total", "counter", "Operator messages refused by the decoders.", t.bad_messages as f64);
+    metric(
+        "momart_link_messages_refused_total",
+        "counter",
+        "Data-channel messages refused unread (over 4 KiB, unknown channel).",
+        t.messages_refused as f64,
+    );
+    metric("momart_events_dropped_total", "counter", "Server events a link could not take.", t.events_dropped as f64);
     metric(
         "momart_inbox_full_total",
         "counter",
