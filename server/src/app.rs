@@ -2,6 +2,7 @@
 //!
 //! | method and path | who | what |
 //! |---|---|---|
+//! | `GET /`, `/style.css`, `/src/*.js` | anyone | the operator's page |
 //! | `GET /healthz` | anyone | `ok` |
 //! | `GET /metrics` | anyone | Prometheus text |
 //! | `GET /api/tasks` | anyone | the tasks and layouts a session can pick |
@@ -192,6 +193,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/api/admin/invites", post(admin_invite).get(admin_invites))
         .route("/api/admin/episodes", get(admin_episodes))
         .route("/api/admin/episodes/{file}", get(admin_download))
+        .fallback(crate::web_client::serve)
         .layer(DefaultBodyLimit::max(MAX_MESSAGE_BYTES))
         .with_state(state)
 }

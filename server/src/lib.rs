@@ -7,8 +7,9 @@
 //! - [`runner`]: a session on its own 20 Hz thread behind a bounded inbox.
 //! - [`app`]: the HTTP(S) endpoints; [`config`] and [`tls`] for starting it.
 //!
-//! WebRTC media and data channels come next (issue 5); until then the protocol messages also go
-//! over HTTPS POST.
+//! - [`media`]: H264 encoding of the operator's views; [`link`]: the WebRTC connection to the
+//!   page behind the project's own trait; [`metrics`]: `/metrics`.
+//! - [`web_client`]: the operator's page, served from `web-client/`.
 
 pub mod app;
 pub mod config;
@@ -20,6 +21,7 @@ pub mod runner;
 pub mod session;
 pub mod teleop;
 pub mod tls;
+pub mod web_client;
 
 use anyhow::Context as _;
 

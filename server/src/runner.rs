@@ -53,6 +53,7 @@ pub struct SessionRunner {
     outbox: Arc<Mutex<VecDeque<ServerEvent>>>,
     link: LinkSlot,
     keyframes: Arc<[AtomicBool; 2]>,
+    greet: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
     stats: Arc<RunnerStats>,
     thread: Option<JoinHandle<()>>,
@@ -131,6 +132,7 @@ impl SessionRunner {
         let stop = Arc::new(AtomicBool::new(false));
         let link: LinkSlot = Arc::new(Mutex::new(None));
         let keyframes = Arc::new([AtomicBool::new(false), AtomicBool::new(false)]);
+        let greet = Arc::new(AtomicBool::new(false));
         let mut views = vec![(VideoTrack::Head, video.head)];
         views.extend(video.wrist.map(|k| (VideoTrack::Wrist, k)));
         let mut streams = Vec::new();
@@ -161,13 +163,14 @@ impl SessionRunner {
                 outbox: outbox.clone(),
                 link: link.clone(),
                 keyframes: keyframes.clone(),
+                greet: greet.clone(),
                 stop: stop.clone(),
                 stats: stats.clone(),
                 streams,
             };
             std::thread::Builder::new().name(name).spawn(move || worker.run()).map_err(RunnerError::Thread)?
         };
-        Ok(Self { inbox, outbox, link, keyframes, stop, stats, thread: Some(thread) })
+        Ok(Self { inbox, outbox, link, keyframes, greet, stop, stats, thread: Some(thread) })
     }
 
     /// Queues a message; `false` when the inbox is full or the session has ended.
@@ -186,6 +189,7 @@ impl SessionRunner {
     /// Makes `link` the session's link, closing the one it replaces (the page reconnected).
     pub fn attach(&self, link: Arc<dyn OperatorLink>) {
         let old = self.link.lock().ok().and_then(|mut slot| slot.replace(link));
+        self.greet.store(true, Ordering::Relaxed);
         if let Some(old) = old {
             old.close();
             if let Ok(mut earlier) = self.stats.earlier_links.lock() {
@@ -250,6 +254,8 @@ struct Worker {
     outbox: Arc<Mutex<VecDeque<ServerEvent>>>,
     link: LinkSlot,
     keyframes: Arc<[AtomicBool; 2]>,
+    /// A new link is attached: send it the greeting once it is connected.
+    greet: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
     stats: Arc<RunnerStats>,
     streams: Vec<(VideoTrack, CameraIntrinsics, VideoStream)>,
@@ -285,6 +291,9 @@ impl Worker {
                 *c = self.session.counters();
             }
             let mut events = self.session.drain_events();
+            if connected && self.greet.swap(false, Ordering::Relaxed) {
+                events.splice(0..0, self.session.greeting());
+            }
             if let Some(link) = link.as_ref().filter(|_| connected && ticks.is_multiple_of(LATENCY_EVERY)) {
                 events.push(ServerEvent::Latency {
                     rtt_ms: link.round_trip().map_or(0.0, |d| d.as_secs_f32() * 1000.0),

@@ -110,6 +110,11 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
     })
     .await;
     let seen = page.seen();
+    assert_eq!(
+        seen.last("task").map(|t| t["name"].clone()),
+        Some("table-cleanup-to-sink".into()),
+        "the page is greeted"
+    );
     assert!(seen.decoded["head"].iter().all(|&s| s == (HEAD.0 as usize, HEAD.1 as usize)), "{:?}", seen.decoded);
     assert!(seen.decoded["wrist"].iter().all(|&s| s == (WRIST.0 as usize, WRIST.1 as usize)), "{:?}", seen.decoded);
 

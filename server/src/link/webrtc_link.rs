@@ -23,7 +23,7 @@ use rtc::rtp_transceiver::rtp_sender::{
     RTCPFeedback, RTCRtpCodec, RTCRtpCodecParameters, RTCRtpCodingParameters, RTCRtpEncodingParameters, RtpCodecKind,
 };
 use rtc::statistics::StatsSelector;
-use webrtc::data_channel::{DataChannel, DataChannelEvent};
+use webrtc::data_channel::{DataChannel, DataChannelEvent, RTCDataChannelState};
 use webrtc::media_stream::track_local::static_sample::TrackLocalStaticSample;
 use webrtc::media_stream::track_local::{TrackLocal, TrackLocalEvent};
 use webrtc::peer_connection::{
@@ -103,6 +103,10 @@ struct Counters {
 /// What the link's tasks share.
 struct Shared {
     state: AtomicU8,
+    /// The peer connection is connected; the link is `Connected` once the `events` channel is
+    /// open too (so the first events, the greeting, are not sent into a channel not yet open).
+    transport_up: std::sync::atomic::AtomicBool,
+    events_open: std::sync::atomic::AtomicBool,
     /// 0 while unknown.
     rtt_micros: AtomicU64,
     frame_age_micros: AtomicU64,
@@ -118,6 +122,14 @@ impl Shared {
             0 => LinkState::Connecting,
             1 => LinkState::Connected,
             _ => LinkState::Closed,
+        }
+    }
+
+    /// `Connected` once both the transport and the `events` channel are up.
+    fn connect_when_ready(&self) {
+        let ready = self.transport_up.load(Ordering::Relaxed) && self.events_open.load(Ordering::Relaxed);
+        if ready && self.state() == LinkState::Connecting {
+            self.set_state(LinkState::Connected);
         }
     }
 
@@ -153,7 +165,10 @@ impl PeerConnectionEventHandler for Events {
     async fn on_connection_state_change(&self, state: RTCPeerConnectionState) {
         tracing::debug!(%state, "operator link");
         match state {
-            RTCPeerConnectionState::Connected => self.0.set_state(LinkState::Connected),
+            RTCPeerConnectionState::Connected => {
+                self.0.transport_up.store(true, Ordering::Relaxed);
+                self.0.connect_when_ready();
+            }
             RTCPeerConnectionState::Failed | RTCPeerConnectionState::Disconnected | RTCPeerConnectionState::Closed => {
                 self.0.set_state(LinkState::Closed);
             }
@@ -164,10 +179,14 @@ impl PeerConnectionEventHandler for Events {
     async fn on_data_channel(&self, channel: Arc<dyn DataChannel>) {
         let label = channel.label().await.unwrap_or_default();
         let shared = self.0.clone();
-        if label == "events"
-            && let Ok(mut slot) = shared.events_channel.lock()
-        {
-            *slot = Some(channel.clone());
+        if label == "events" {
+            if let Ok(mut slot) = shared.events_channel.lock() {
+                *slot = Some(channel.clone());
+            }
+            if channel.ready_state().await.is_ok_and(|s| s == RTCDataChannelState::Open) {
+                shared.events_open.store(true, Ordering::Relaxed);
+                shared.connect_when_ready();
+            }
         }
         tokio::spawn(async move {
             while let Some(event) = channel.poll().await {
@@ -185,6 +204,10 @@ impl PeerConnectionEventHandler for Events {
                                 shared.counters.messages_refused.fetch_add(1, Ordering::Relaxed);
                             }
                         }
+                    }
+                    DataChannelEvent::OnOpen if label == "events" => {
+                        shared.events_open.store(true, Ordering::Relaxed);
+                        shared.connect_when_ready();
                     }
                     DataChannelEvent::OnClose => break,
                     _ => {}
@@ -252,6 +275,8 @@ impl WebRtcLink {
             .collect();
         let shared = Arc::new(Shared {
             state: AtomicU8::new(0),
+            transport_up: Default::default(),
+            events_open: Default::default(),
             rtt_micros: AtomicU64::new(0),
             frame_age_micros: AtomicU64::new(0),
             counters: Counters::default(),

@@ -94,6 +94,8 @@ pub enum ServerEvent {
         base: [f32; 3],
         /// The hand in the base frame (m).
         hand: [f32; 3],
+        /// The hand's orientation in the base frame, `(x, y, z, w)`.
+        hand_rotation: [f32; 4],
     },
     /// Link health.
     Latency {

@@ -95,23 +95,33 @@ impl Session {
                 source,
             })?;
         }
-        let task = env.task();
-        let outbox = vec![ServerEvent::Task {
-            name: config.task.clone(),
-            layout: config.layout.to_string(),
-            stages: task.stages().iter().map(|s| (*s).to_owned()).collect(),
-            horizon: Self::horizon_of(&config, &env),
-        }];
-        Ok(Self {
+        let mut session = Self {
             mapper: InputMapper::new(config.mapper),
             next_seed: config.first_seed,
             config,
             env,
             recording: None,
-            outbox,
+            outbox: Vec::new(),
             counters: SessionCounters::default(),
             touching: Vec::new(),
-        })
+        };
+        session.outbox.push(session.task_event());
+        Ok(session)
+    }
+
+    fn task_event(&self) -> ServerEvent {
+        ServerEvent::Task {
+            name: self.config.task.clone(),
+            layout: self.config.layout.to_string(),
+            stages: self.env.task().stages().iter().map(|s| (*s).to_owned()).collect(),
+            horizon: Self::horizon_of(&self.config, &self.env),
+        }
+    }
+
+    /// What a page that just connected (or reconnected) needs first: the task and where the
+    /// episode is.
+    pub fn greeting(&self) -> [ServerEvent; 2] {
+        [self.task_event(), self.status_event()]
     }
 
     fn horizon_of(config: &SessionConfig, env: &Env) -> u32 {
@@ -254,17 +264,24 @@ impl Session {
 
     /// Tells the operator where the episode and the robot are.
     fn push_status(&mut self) {
+        let status = self.status_event();
+        self.outbox.push(status);
+    }
+
+    fn status_event(&self) -> ServerEvent {
         let base = self.env.world().bodies[self.env.robot().base].position();
         let forward = base.rotation * momart_sim::rapier3d::math::Vector::X;
         let step = self.env.step_count();
-        self.outbox.push(ServerEvent::Status {
+        let proprio = self.env.proprioception();
+        ServerEvent::Status {
             step,
             elapsed_s: step as f32 / momart_sim::CONTROL_HZ,
             recording: self.recording.is_some(),
             grasping: self.mapper.grasping(),
             base: [base.translation.x, base.translation.y, forward.y.atan2(forward.x)],
-            hand: self.env.proprioception().ee_position,
-        });
+            hand: proprio.ee_position,
+            hand_rotation: proprio.ee_quaternion,
+        }
     }
 
     /// Ends the session, finishing an open episode so that nothing recorded is lost.
