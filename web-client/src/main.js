@@ -2,7 +2,7 @@
 // phone motion, keys and gamepads into control messages.
 
 import { touchToStick, zoneOf, hourglassOutline, DEAD_ZONE, TURN_BAND } from './hourglass.js';
-import { trackingOrientation, headingOf } from './orientation.js';
+import { trackingOrientation, headingOf, xrPoseSample } from './orientation.js';
 import { ControlState, eventMessage, startSending } from './control.js';
 import { KEY_HELP, keysToJoystick, keysToArm, gamepadToInput, VirtualPhone } from './desktop_input.js';
 import { fetchTasks, openSession, connect, ServerError } from './link.js';
@@ -21,6 +21,8 @@ const keys = new Set();
 let touchStick = null;
 let clutchHeld = false;
 let sensedPhone = null;
+// While a WebXR session runs, its 6-DoF poses replace DeviceOrientation.
+let xrActive = false;
 
 // ---- the session -------------------------------------------------------------------------
 
@@ -274,7 +276,7 @@ async function askMotionPermission() {
 
 function setupOrientation() {
   window.addEventListener('deviceorientation', (e) => {
-    if (e.alpha === null && e.beta === null) return;
+    if (xrActive || (e.alpha === null && e.beta === null)) return;
     const angle = (screen.orientation && screen.orientation.angle) || window.orientation || 0;
     lastOrientation = [e.alpha, e.beta, e.gamma, angle];
     sensedPhone = {
@@ -283,6 +285,39 @@ function setupOrientation() {
       emulated: false,
     };
   });
+}
+
+/** Offers 6-DoF tracking where the browser has WebXR `immersive-ar` (Android Chrome, ARCore). */
+async function setupWebXR() {
+  if (!navigator.xr || !(await navigator.xr.isSessionSupported('immersive-ar').catch(() => false))) return;
+  const button = $('xr');
+  button.hidden = false;
+  button.onclick = async () => {
+    try {
+      const session = await navigator.xr.requestSession('immersive-ar', {
+        requiredFeatures: ['local'],
+        optionalFeatures: ['dom-overlay'],
+        domOverlay: { root: document.body },
+      });
+      // The `local` space's axes are the tracking space the server expects.
+      const space = await session.requestReferenceSpace('local');
+      xrActive = true;
+      button.textContent = '6-DoF on';
+      session.addEventListener('end', () => {
+        xrActive = false;
+        sensedPhone = null;
+        button.textContent = '6-DoF';
+      });
+      const onFrame = (_, frame) => {
+        const pose = frame.getViewerPose(space);
+        if (pose) sensedPhone = xrPoseSample(pose.transform, pose.emulatedPosition);
+        session.requestAnimationFrame(onFrame);
+      };
+      session.requestAnimationFrame(onFrame);
+    } catch (e) {
+      banner(`6-DoF tracking is not available: ${e.message}`);
+    }
+  };
 }
 
 // ---- keyboard and gamepad ----------------------------------------------------------------
@@ -358,6 +393,7 @@ function showHelp() {
 setupJoystick();
 setupButtons();
 setupOrientation();
+setupWebXR();
 setupDesktop();
 watchFeed();
 drawHourglass();

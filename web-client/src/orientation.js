@@ -75,3 +75,17 @@ export function headingOf(alpha, beta, gamma, screenAngleDeg) {
   // The operator looks opposite to the screen normal; alpha 0 faces north (+y).
   return Math.atan2(x, -y) / DEG;
 }
+
+/**
+ * A WebXR viewer pose (`XRRigidTransform` in a `local` reference space, whose axes already are
+ * the tracking space) as a control message's `phone`.
+ */
+export function xrPoseSample(transform, emulatedPosition) {
+  const p = transform.position;
+  const o = transform.orientation;
+  return {
+    position: [p.x, p.y, p.z],
+    orientation: normalize([o.x, o.y, o.z, o.w]),
+    emulated: Boolean(emulatedPosition),
+  };
+}

@@ -1,7 +1,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import {
-  multiply, axisAngle, rotate, normalize, deviceToEarth, trackingOrientation, headingOf,
+  multiply, axisAngle, rotate, normalize, deviceToEarth, trackingOrientation, headingOf, xrPoseSample,
 } from '../src/orientation.js';
 
 const close = (a, b, eps = 1e-9) => a.every((v, i) => Math.abs(v - b[i]) < eps);
@@ -50,4 +50,11 @@ test('in landscape the screen frame, not the device frame, is reported', () => {
   // Upright in landscape (turned 90 degrees to the left, screen angle 90): gamma -90.
   const q = trackingOrientation(0, 0, -90, 90, headingOf(0, 0, -90, 90));
   assert.ok(sameRotation(q, [0, 0, 0, 1]), `${q}`);
+});
+
+test('a WebXR pose passes through as position and unit orientation, flagged when emulated', () => {
+  const sample = xrPoseSample({ position: { x: 0.1, y: 1.2, z: -0.3 }, orientation: { x: 0, y: 0, z: 0, w: -2 } }, true);
+  assert.deepEqual(sample.position, [0.1, 1.2, -0.3]);
+  assert.ok(close(sample.orientation, [0, 0, 0, 1]), `${sample.orientation}`);
+  assert.equal(sample.emulated, true);
 });
