@@ -275,6 +275,15 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
             );
         }
     };
+    // Before an invite is used up: a full server must not cost the operator their invite.
+    let full = state.sessions.lock().map_or(true, |s| s.len() >= state.options.max_sessions);
+    if full {
+        state.refused.fetch_add(1, Ordering::Relaxed);
+        return error(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("the server is full ({} sessions); try again later", state.options.max_sessions),
+        );
+    }
     if let Some(code) = &request.invite {
         let invite = state.invites.lock().ok().and_then(|mut invites| {
             let invite = invites.get_mut(code).filter(|i| i.uses > 0)?;
@@ -298,14 +307,6 @@ async fn create_session(State(state): State<Arc<AppState>>, body: Bytes) -> Resp
     let operator = request.operator.unwrap_or_default().trim().to_owned();
     if let Err(r) = check_operator(&operator) {
         return r;
-    }
-    let full = state.sessions.lock().map_or(true, |s| s.len() >= state.options.max_sessions);
-    if full {
-        state.refused.fetch_add(1, Ordering::Relaxed);
-        return error(
-            StatusCode::SERVICE_UNAVAILABLE,
-            format!("the server is full ({} sessions); try again later", state.options.max_sessions),
-        );
     }
     let config = SessionConfig {
         task: task.clone(),

@@ -53,7 +53,6 @@ pub struct SessionRunner {
     outbox: Arc<Mutex<VecDeque<ServerEvent>>>,
     link: LinkSlot,
     keyframes: Arc<[AtomicBool; 2]>,
-    greet: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
     stats: Arc<RunnerStats>,
     thread: Option<JoinHandle<()>>,
@@ -132,7 +131,6 @@ impl SessionRunner {
         let stop = Arc::new(AtomicBool::new(false));
         let link: LinkSlot = Arc::new(Mutex::new(None));
         let keyframes = Arc::new([AtomicBool::new(false), AtomicBool::new(false)]);
-        let greet = Arc::new(AtomicBool::new(false));
         let mut views = vec![(VideoTrack::Head, video.head)];
         views.extend(video.wrist.map(|k| (VideoTrack::Wrist, k)));
         let mut streams = Vec::new();
@@ -163,14 +161,14 @@ impl SessionRunner {
                 outbox: outbox.clone(),
                 link: link.clone(),
                 keyframes: keyframes.clone(),
-                greet: greet.clone(),
+                greeted: None,
                 stop: stop.clone(),
                 stats: stats.clone(),
                 streams,
             };
             std::thread::Builder::new().name(name).spawn(move || worker.run()).map_err(RunnerError::Thread)?
         };
-        Ok(Self { inbox, outbox, link, keyframes, greet, stop, stats, thread: Some(thread) })
+        Ok(Self { inbox, outbox, link, keyframes, stop, stats, thread: Some(thread) })
     }
 
     /// Queues a message; `false` when the inbox is full or the session has ended.
@@ -189,7 +187,6 @@ impl SessionRunner {
     /// Makes `link` the session's link, closing the one it replaces (the page reconnected).
     pub fn attach(&self, link: Arc<dyn OperatorLink>) {
         let old = self.link.lock().ok().and_then(|mut slot| slot.replace(link));
-        self.greet.store(true, Ordering::Relaxed);
         if let Some(old) = old {
             old.close();
             if let Ok(mut earlier) = self.stats.earlier_links.lock() {
@@ -254,8 +251,8 @@ struct Worker {
     outbox: Arc<Mutex<VecDeque<ServerEvent>>>,
     link: LinkSlot,
     keyframes: Arc<[AtomicBool; 2]>,
-    /// A new link is attached: send it the greeting once it is connected.
-    greet: Arc<AtomicBool>,
+    /// The link last greeted (its address), so that each new one is greeted once.
+    greeted: Option<usize>,
     stop: Arc<AtomicBool>,
     stats: Arc<RunnerStats>,
     streams: Vec<(VideoTrack, CameraIntrinsics, VideoStream)>,
@@ -291,8 +288,11 @@ impl Worker {
                 *c = self.session.counters();
             }
             let mut events = self.session.drain_events();
-            if connected && self.greet.swap(false, Ordering::Relaxed) {
-                events.splice(0..0, self.session.greeting());
+            // Greet each link once, when it first shows up connected.
+            let link_id = link.as_ref().map(|l| Arc::as_ptr(l) as *const () as usize);
+            if connected && link_id != self.greeted {
+                self.greeted = link_id;
+                events.splice(0..0, self.session.greet_new_link());
             }
             if let Some(link) = link.as_ref().filter(|_| connected && ticks.is_multiple_of(LATENCY_EVERY)) {
                 events.push(ServerEvent::Latency {

@@ -102,6 +102,7 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
     let (status, body) = server.post(&offer_path, Some(&token), "not json").await;
     assert_eq!(status, 400, "{body}");
     assert_eq!(server.post(&offer_path, Some("wrong"), "{}").await.0, 403);
+    assert_eq!(server.post(&offer_path, Some(&token), &"x".repeat(100_000)).await.0, 413, "an oversized offer");
 
     let page = server.connect(&id, &token).await;
     wait_until("decoded frames on both tracks", Duration::from_secs(20), || {
@@ -123,6 +124,15 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
     let before = keyframes(&page);
     page.request_keyframe("head").await.expect("pli");
     wait_until("a keyframe after the PLI", Duration::from_secs(5), || keyframes(&page) > before).await;
+
+    // Bad data-channel messages are refused and counted, never applied.
+    page.send_control(&"x".repeat(5000)).await.expect("oversized");
+    page.send_control(r#"{"v":1,"seq":1,"joystick":[0.0,"NaN"]}"#).await.expect("bad number");
+    page.send_event(r#"{"v":1,"type":"self_destruct"}"#).await.expect("unknown type");
+    wait_until("the refusal told to the page", Duration::from_secs(5), || {
+        page.seen().last("error").is_some_and(|e| e["message"].as_str().is_some_and(|m| m.contains("self_destruct")))
+    })
+    .await;
 
     // Drive: start an episode, push the joystick forward, toggle the grasp.
     page.send_event(r#"{"v":1,"type":"episode_start"}"#).await.expect("start");
@@ -213,5 +223,7 @@ async fn a_webrtc_page_sees_the_robot_drives_it_and_the_episode_is_recorded() {
     assert_eq!(metric(&after, "momart_sessions"), 0.0);
     assert_eq!(metric(&after, "momart_episodes_recorded_total"), 1.0, "{after}");
     assert!(metric(&after, "momart_frames_sent_total") >= metric(&before, "momart_frames_sent_total"));
+    assert_eq!(metric(&after, "momart_link_messages_refused_total"), 1.0, "the oversized message: {after}");
+    assert_eq!(metric(&after, "momart_bad_messages_total"), 2.0, "the bad number and the unknown type: {after}");
     page.close().await;
 }

@@ -81,6 +81,10 @@ try {
   const videoSize = await page.evaluate(() => [document.getElementById('head').videoWidth, document.getElementById('head').videoHeight]);
   assert.deepEqual(videoSize, [width, height]);
   await page.screenshot({ path: join(shots, 'manipulation-view.png') });
+  await page.setViewportSize({ width: 844, height: 390 });
+  await sleep(300);
+  await page.screenshot({ path: join(shots, 'manipulation-view-landscape.png') });
+  await page.setViewportSize({ width: 390, height: 844 });
 
   const status = () => page.evaluate(() => (window.momartEvents || []).filter((e) => e.type === 'status').at(-1));
   step('start an episode');

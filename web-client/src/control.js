@@ -8,8 +8,9 @@ export const CONTROL_HZ = 30;
 
 /** What the operator is doing right now. */
 export class ControlState {
-  constructor() {
-    this.seq = 0;
+  constructor(firstSeq = Date.now()) {
+    // From the clock, so a reloaded page continues above the sequence the server last saw.
+    this.seq = firstSeq;
     /** [x, y] in the unit disk while the joystick is held, else null. */
     this.joystick = null;
     /** Whether the "move arm" clutch is held. */

@@ -105,7 +105,14 @@ export function connect(session, handlers) {
     };
     pc.onconnectionstatechange = () => {
       if (mine !== pc) return;
-      if (pc.connectionState === 'failed' || pc.connectionState === 'disconnected') retry('the link dropped');
+      if (pc.connectionState === 'failed') retry('the link failed');
+      else if (pc.connectionState === 'disconnected') {
+        // ICE often recovers by itself from `disconnected` (a Wi-Fi hiccup): give it 3 s.
+        state('reconnecting', 'the link is interrupted');
+        setTimeout(() => {
+          if (mine === pc && pc.connectionState !== 'connected') retry('the link dropped');
+        }, 3000);
+      } else if (pc.connectionState === 'connected' && events && events.readyState === 'open') state('connected');
     };
     try {
       await pc.setLocalDescription(await pc.createOffer());
@@ -151,6 +158,10 @@ export function connect(session, handlers) {
     },
     peer() {
       return pc;
+    },
+    /** Makes the connection again (the feed stalled). */
+    reconnect(reason) {
+      retry(reason);
     },
     close() {
       closed = true;

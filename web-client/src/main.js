@@ -52,6 +52,8 @@ async function showPicker() {
   $('picker').showModal();
   $('picker').querySelector('form').onsubmit = async (e) => {
     e.preventDefault();
+    if ($('go').disabled) return;
+    $('go').disabled = true;
     await askMotionPermission();
     const choice = invite
       ? { invite, task: $('task-choice').value, layout: $('layout-choice').value }
@@ -66,6 +68,7 @@ async function showPicker() {
       const why = err instanceof ServerError && err.status === 503 ? 'The server is full: try again in a minute.' : err.message;
       $('picker-error').textContent = why;
       $('picker-error').hidden = false;
+      $('go').disabled = false;
     }
   };
 }
@@ -73,6 +76,8 @@ async function showPicker() {
 function start(session) {
   link = connect(session, {
     onState(state, detail) {
+      // Buttons wait for the link: a press while reconnecting would be lost.
+      document.body.classList.toggle('offline', state !== 'connected');
       const el = $('link');
       el.textContent = state;
       el.className = `state ${state}`;
@@ -190,9 +195,12 @@ function drawHourglass() {
 function setupJoystick() {
   const pad = $('joystick');
   let pointer = null;
+  // The stick's centre is where the finger came down: the pad grows under it into the
+  // navigation view, and a touch off its centre must not start the robot.
+  let origin = null;
   const move = (e) => {
-    const rect = pad.getBoundingClientRect();
-    const stick = touchToStick(e.clientX, e.clientY, rect.left + rect.width / 2, rect.top + rect.height / 2, rect.width / 2);
+    const r = pad.getBoundingClientRect().width / 2;
+    const stick = touchToStick(e.clientX, e.clientY, origin[0], origin[1], r);
     touchStick = stick;
     $('knob').style.left = `${50 + stick[0] * 50}%`;
     $('knob').style.top = `${50 - stick[1] * 50}%`;
@@ -200,12 +208,11 @@ function setupJoystick() {
   };
   pad.addEventListener('pointerdown', (e) => {
     pointer = e.pointerId;
+    origin = [e.clientX, e.clientY];
     pad.setPointerCapture(pointer);
     document.body.classList.replace('manipulation', 'navigation');
-    requestAnimationFrame(() => {
-      drawHourglass();
-      move(e);
-    });
+    touchStick = [0, 0];
+    requestAnimationFrame(drawHourglass);
   });
   pad.addEventListener('pointermove', (e) => {
     if (e.pointerId === pointer) move(e);
@@ -249,7 +256,11 @@ function setupButtons() {
     $('clutch'),
     () => {
       // The frame faces where the operator faces now, so "forward" is away from them.
-      if (lastOrientation) heading = headingOf(...lastOrientation);
+      if (lastOrientation && !xrActive) {
+        heading = headingOf(...lastOrientation);
+        // The first message with the clutch held must already be in the new frame.
+        sensedPhone = orientationSample(lastOrientation);
+      }
       clutchHeld = true;
       $('clutch').classList.add('held');
     },
@@ -266,11 +277,8 @@ async function askMotionPermission() {
   // iOS asks once, from a tap, in a secure context.
   const D = window.DeviceOrientationEvent;
   if (D && typeof D.requestPermission === 'function') {
-    try {
-      await D.requestPermission();
-    } catch {
-      banner('Motion sensors are off: the arm can only be moved with a keyboard or gamepad.');
-    }
+    const answer = await D.requestPermission().catch(() => 'denied');
+    if (answer !== 'granted') banner('Motion sensors are off: the arm can only be moved with a keyboard or gamepad.');
   }
 }
 
@@ -279,12 +287,12 @@ function setupOrientation() {
     if (xrActive || (e.alpha === null && e.beta === null)) return;
     const angle = (screen.orientation && screen.orientation.angle) || window.orientation || 0;
     lastOrientation = [e.alpha, e.beta, e.gamma, angle];
-    sensedPhone = {
-      position: null,
-      orientation: trackingOrientation(e.alpha, e.beta, e.gamma, angle, heading),
-      emulated: false,
-    };
+    sensedPhone = orientationSample(lastOrientation);
   });
+}
+
+function orientationSample([alpha, beta, gamma, angle]) {
+  return { position: null, orientation: trackingOrientation(alpha, beta, gamma, angle, heading), emulated: false };
 }
 
 /** Offers 6-DoF tracking where the browser has WebXR `immersive-ar` (Android Chrome, ARCore). */
@@ -299,6 +307,10 @@ async function setupWebXR() {
         optionalFeatures: ['dom-overlay'],
         domOverlay: { root: document.body },
       });
+      // An immersive session only runs its frame loop with a layer to draw into: a clear one,
+      // so the camera passthrough shows (and the page over it, as a DOM overlay).
+      const gl = document.createElement('canvas').getContext('webgl', { xrCompatible: true });
+      await session.updateRenderState({ baseLayer: new XRWebGLLayer(session, gl) });
       // The `local` space's axes are the tracking space the server expects.
       const space = await session.requestReferenceSpace('local');
       xrActive = true;
@@ -309,8 +321,14 @@ async function setupWebXR() {
         button.textContent = '6-DoF';
       });
       const onFrame = (_, frame) => {
+        const layer = session.renderState.baseLayer;
+        gl.bindFramebuffer(gl.FRAMEBUFFER, layer.framebuffer);
+        gl.clearColor(0, 0, 0, 0);
+        gl.clear(gl.COLOR_BUFFER_BIT);
         const pose = frame.getViewerPose(space);
         if (pose) sensedPhone = xrPoseSample(pose.transform, pose.emulatedPosition);
+        // The window's own animation frames may pause during the session.
+        updateControl();
         session.requestAnimationFrame(onFrame);
       };
       session.requestAnimationFrame(onFrame);
@@ -322,6 +340,16 @@ async function setupWebXR() {
 
 // ---- keyboard and gamepad ----------------------------------------------------------------
 
+let desktopStick = null;
+let desktopArmMoving = false;
+
+/** Combines the inputs into the next control message (touch beats keys and gamepad). */
+function updateControl() {
+  control.joystick = touchStick || desktopStick;
+  control.clutch = clutchHeld || desktopArmMoving;
+  control.phone = desktopArmMoving ? virtualPhone.sample() : sensedPhone;
+}
+
 function setupDesktop() {
   const table = $('keys');
   table.replaceChildren(
@@ -332,7 +360,10 @@ function setupDesktop() {
     }),
   );
   window.addEventListener('keydown', (e) => {
-    if (e.target instanceof HTMLInputElement || e.repeat) return;
+    const typing = e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement;
+    if (typing || e.repeat || document.querySelector('dialog[open]')) return;
+    // The page's keys only: no button activation by Space or Enter on top of them.
+    if (['Space', 'Enter', 'KeyG', 'KeyR'].includes(e.code)) e.preventDefault();
     keys.add(e.code);
     if (e.code === 'KeyG' || e.code === 'Space') send('grasp_toggle');
     if (e.code === 'KeyR') send('arm_reset');
@@ -357,10 +388,9 @@ function setupDesktop() {
       if (input.reset && !pads[1]) send('arm_reset');
       pads = [input.grasp, input.reset];
     }
-    const armMoving = virtualPhone.step(arm, dt);
-    control.joystick = touchStick || stick;
-    control.clutch = clutchHeld || armMoving;
-    control.phone = armMoving ? virtualPhone.sample() : sensedPhone;
+    desktopStick = stick;
+    desktopArmMoving = virtualPhone.step(arm, dt);
+    updateControl();
     requestAnimationFrame(tick);
   };
   requestAnimationFrame(tick);
@@ -378,7 +408,11 @@ function watchFeed() {
   else video.addEventListener('timeupdate', () => (lastFrameAt = performance.now()));
   setInterval(() => {
     const connected = $('link').textContent === 'connected';
-    if (connected && performance.now() - lastFrameAt > 2000) banner('The camera feed stalled…');
+    const stalledFor = performance.now() - lastFrameAt;
+    if (connected && stalledFor > 6000 && link) {
+      lastFrameAt = performance.now();
+      link.reconnect('the camera feed stalled');
+    } else if (connected && stalledFor > 2000) banner('The camera feed stalled…');
     else if (connected && $('banner').textContent.startsWith('The camera feed')) banner(null);
   }, 500);
 }
@@ -399,5 +433,8 @@ watchFeed();
 drawHourglass();
 window.addEventListener('resize', drawHourglass);
 const resumed = sessionStorage.getItem('momart.session');
-if (resumed) start(JSON.parse(resumed));
-else showPicker();
+if (resumed) {
+  start(JSON.parse(resumed));
+  // iOS asks for the motion sensors again on every load, and only from a tap.
+  document.addEventListener('pointerup', askMotionPermission, { once: true });
+} else showPicker();

@@ -3,7 +3,8 @@ import assert from 'node:assert/strict';
 import { ControlState, eventMessage, startSending, CONTROL_HZ } from '../src/control.js';
 
 test('control messages carry the version, a growing seq and the latest input', () => {
-  const state = new ControlState();
+  assert.ok(new ControlState().seq >= Date.now() - 1000, 'a new page counts on from the clock');
+  const state = new ControlState(0);
   const first = JSON.parse(state.message());
   assert.deepEqual(first, { v: 1, seq: 1, clutch: false, phone: null, joystick: null });
   state.joystick = [0.2, 0.8];
@@ -27,7 +28,7 @@ test('sending runs at a steady rate and pauses while the page is hidden', () => 
   const sent = [];
   let visible = true;
   const stop = startSending(
-    new ControlState(),
+    new ControlState(0),
     (t) => sent.push(JSON.parse(t).seq),
     () => visible,
     (f, ms) => {

@@ -47,6 +47,8 @@ const EVENT_QUEUE: usize = 256;
 /// the profile strictly).
 const H264_FMTP: &str = "level-asymmetry-allowed=1;packetization-mode=1;profile-level-id=42e01f";
 const H264_PAYLOAD_TYPE: PayloadType = 102;
+/// One 20 Hz frame.
+const FRAME_DURATION: Duration = Duration::from_millis(50);
 
 /// A STUN or TURN server, for the page and the server alike.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -169,9 +171,14 @@ impl PeerConnectionEventHandler for Events {
                 self.0.transport_up.store(true, Ordering::Relaxed);
                 self.0.connect_when_ready();
             }
-            RTCPeerConnectionState::Failed | RTCPeerConnectionState::Disconnected | RTCPeerConnectionState::Closed => {
-                self.0.set_state(LinkState::Closed);
+            // ICE may come back from `disconnected`: pause the video until it does.
+            RTCPeerConnectionState::Disconnected => {
+                self.0.transport_up.store(false, Ordering::Relaxed);
+                if self.0.state() == LinkState::Connected {
+                    self.0.set_state(LinkState::Connecting);
+                }
             }
+            RTCPeerConnectionState::Failed | RTCPeerConnectionState::Closed => self.0.set_state(LinkState::Closed),
             _ => {}
         }
     }
@@ -294,6 +301,8 @@ impl WebRtcLink {
             .build()
             .await?;
         let pc: Arc<dyn PeerConnection> = Arc::new(pc);
+        // Closed unless the link is made (an error below, or the request was dropped).
+        let mut guard = CloseOnDrop(Some(pc.clone()));
         pc.set_remote_description(offer).await?;
         let mut tracks = Vec::new();
         for track in VideoTrack::ALL {
@@ -318,8 +327,8 @@ impl WebRtcLink {
         let answer = pc.create_answer(None).await?;
         pc.set_local_description(answer).await?;
         if tokio::time::timeout(GATHER_TIMEOUT, shared.gathered.notified()).await.is_err() {
-            let _ = pc.close().await;
-            return Err(LinkError::GatherTimeout(GATHER_TIMEOUT));
+            // An unreachable STUN/TURN server: answer with the candidates gathered so far.
+            tracing::warn!("candidate gathering took over {GATHER_TIMEOUT:?}; answering with what was gathered");
         }
         let answer = pc.local_description().await.ok_or_else(|| LinkError::BadOffer("no answer was made".into()))?;
         let answer = serde_json::to_string(&answer).map_err(|e| LinkError::BadOffer(e.to_string()))?;
@@ -333,7 +342,21 @@ impl WebRtcLink {
         tokio::spawn(write_events(events_rx, shared.clone()));
         tokio::spawn(measure_round_trip(Arc::downgrade(&pc), shared.clone()));
         let runtime = tokio::runtime::Handle::current();
+        guard.0 = None;
         Ok((Arc::new(Self { pc, runtime, shared, video, events }), answer))
+    }
+}
+
+/// Closes a peer connection that never became a link.
+struct CloseOnDrop(Option<Arc<dyn PeerConnection>>);
+
+impl Drop for CloseOnDrop {
+    fn drop(&mut self) {
+        if let (Some(pc), Ok(runtime)) = (self.0.take(), tokio::runtime::Handle::try_current()) {
+            runtime.spawn(async move {
+                let _ = pc.close().await;
+            });
+        }
     }
 }
 
@@ -358,6 +381,8 @@ async fn write_video(
 ) {
     // The payload type is the offerer's: read it from each sender once negotiated.
     let mut payload_types: Vec<Option<PayloadType>> = vec![None; tracks.len()];
+    // Each sample lasts until the next one was taken, so RTP time follows the simulation's.
+    let mut last_captured: Vec<Option<Instant>> = vec![None; tracks.len()];
     while let Some((which, frame, captured)) = frames.recv().await {
         let Some(i) = tracks.iter().position(|t| t.0 == which) else { continue };
         let (_, local, sender, ssrc) = &tracks[i];
@@ -372,11 +397,11 @@ async fn write_video(
             shared.counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
             continue;
         };
-        let sample = Sample {
-            data: Bytes::from(frame.data),
-            duration: Duration::from_millis(50),
-            ..Sample::new(Instant::now())
-        };
+        let duration = last_captured[i]
+            .map_or(FRAME_DURATION, |last| captured.saturating_duration_since(last))
+            .clamp(Duration::from_millis(1), Duration::from_secs(1));
+        last_captured[i] = Some(captured);
+        let sample = Sample { data: Bytes::from(frame.data), duration, ..Sample::new(Instant::now()) };
         match local.sample_writer(*ssrc, payload_type).write_sample(&sample).await {
             Ok(()) => {
                 shared.counters.frames_sent.fetch_add(1, Ordering::Relaxed);

@@ -118,9 +118,10 @@ impl Session {
         }
     }
 
-    /// What a page that just connected (or reconnected) needs first: the task and where the
-    /// episode is.
-    pub fn greeting(&self) -> [ServerEvent; 2] {
+    /// A page connected (or reconnected): its control messages start a new sequence. Returns
+    /// what it needs first: the task and where the episode is.
+    pub fn greet_new_link(&mut self) -> [ServerEvent; 2] {
+        self.mapper.forget_sequence();
         [self.task_event(), self.status_event()]
     }
 

@@ -62,6 +62,12 @@ impl InputMapper {
         true
     }
 
+    /// A new connection from the page starts its own sequence (a reloaded page counts from its
+    /// start again): forget the last `seq`, keep the rest (grasp, a running reset).
+    pub fn forget_sequence(&mut self) {
+        self.latest = None;
+    }
+
     /// Takes a button press from the `events` channel.
     pub fn on_event(&mut self, event: &ClientEvent) {
         match event {
