@@ -30,7 +30,7 @@ struct Args {
     #[arg(long, default_value = "640x480")]
     view: String,
     /// Wrist view size or `off`, as the server's `--wrist-view`.
-    #[arg(long, default_value = "320x240")]
+    #[arg(long, default_value = "240x180")]
     wrist_view: String,
     /// The server binary (default: next to this example's folder).
     #[arg(long)]
@@ -151,6 +151,7 @@ async fn main() -> anyhow::Result<()> {
     tokio::time::sleep(Duration::from_secs(3)).await;
     let before = http.get(format!("{base}/metrics")).send().await?.text().await?;
     let cpu_before = cpu_seconds(pid)?;
+    let pages_cpu_before = cpu_seconds(std::process::id())?;
     let measured = Instant::now();
     let mut ages = Vec::new();
     while measured.elapsed() < Duration::from_secs(args.seconds) {
@@ -160,6 +161,7 @@ async fn main() -> anyhow::Result<()> {
     }
     let wall = measured.elapsed().as_secs_f64();
     let cpu = cpu_seconds(pid)? - cpu_before;
+    let pages_cpu = cpu_seconds(std::process::id())? - pages_cpu_before;
     let after = http.get(format!("{base}/metrics")).send().await?.text().await?;
     driving.abort();
     let d = |name: &str| metric(&after, name) - metric(&before, name);
@@ -197,5 +199,7 @@ async fn main() -> anyhow::Result<()> {
         100.0 * cpu / wall,
         100.0 * cpu / wall / args.sessions as f64
     );
+    // The emulated pages run on the same cores (real pages run on phones).
+    println!("  emulated pages' CPU  {:.0}% of one core", 100.0 * pages_cpu / wall);
     Ok(())
 }

@@ -72,7 +72,7 @@ pub struct AppOptions {
 }
 
 impl AppOptions {
-    /// The defaults: 6 sessions, a 640x480 head view and a 320x240 wrist view.
+    /// The defaults: 6 sessions, a 640x480 head view and a 240x180 wrist view.
     pub fn new(episodes_dir: PathBuf, admin_token: String) -> Self {
         Self {
             episodes_dir,
@@ -81,7 +81,7 @@ impl AppOptions {
             max_steps: None,
             video: VideoConfig {
                 head: CameraIntrinsics::fetch_head(640, 480),
-                wrist: Some(CameraIntrinsics::fetch_head(320, 240)),
+                wrist: Some(CameraIntrinsics::fetch_head(240, 180)),
             },
             link: LinkSettings::default(),
         }

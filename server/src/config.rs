@@ -65,7 +65,7 @@ pub struct ServerConfig {
     #[arg(long, env = "MOMART_VIEW", default_value = "640x480")]
     pub view: ViewSize,
     /// Size of the wrist-camera video, or `off`.
-    #[arg(long, env = "MOMART_WRIST_VIEW", default_value = "320x240")]
+    #[arg(long, env = "MOMART_WRIST_VIEW", default_value = "240x180")]
     pub wrist_view: OptionalViewSize,
     /// STUN or TURN server URLs for WebRTC (`turn:HOST:3478`), for the page and the server;
     /// none is needed on a LAN.
