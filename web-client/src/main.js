@@ -5,7 +5,7 @@ import { touchToStick, zoneOf, hourglassOutline, DEAD_ZONE, TURN_BAND } from './
 import { trackingOrientation, headingOf, xrPoseSample } from './orientation.js';
 import { ControlState, eventMessage, startSending } from './control.js';
 import { KEY_HELP, keysToJoystick, keysToArm, gamepadToInput, VirtualPhone } from './desktop_input.js';
-import { fetchTasks, openSession, connect, ServerError } from './link.js';
+import { fetchTasks, openSession, closeSession, connect, ServerError } from './link.js';
 
 const $ = (id) => document.getElementById(id);
 const control = new ControlState();
@@ -252,6 +252,14 @@ function setupButtons() {
     if (confirm('Discard this episode? It is kept aside, not in the dataset.')) send('episode_discard');
   };
   $('help-button').onclick = showHelp;
+  $('change-task').onclick = async () => {
+    const session = JSON.parse(sessionStorage.getItem('momart.session') || 'null');
+    sessionStorage.removeItem('momart.session');
+    if (link) link.close();
+    // The server finishes an open episode when the session ends.
+    if (session) await closeSession(session).catch(() => {});
+    location.reload();
+  };
   hold(
     $('clutch'),
     () => {
