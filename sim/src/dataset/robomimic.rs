@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use hdf5_pure::{AttrValue, File, FileBuilder};
 
+use super::observation_keys::{KeyValues, observation_arrays};
 use super::{DatasetError, DatasetResult, build_index};
 use crate::episode::{EpisodeData, read_episode};
 
@@ -172,47 +173,28 @@ fn write_demo(file: &File, name: &str, episode: &EpisodeData) -> Result<(), hdf5
     Ok(())
 }
 
-/// A low-dimensional observation key: its name, width, and how to read it off a record.
-type LowDimKey = (&'static str, usize, fn(&crate::episode::LowDimRecord) -> Vec<f32>);
-
 fn write_observations(
     group: &hdf5_pure::Group,
     e: &EpisodeData,
     steps: std::ops::Range<usize>,
 ) -> Result<(), hdf5_pure::Error> {
     let n = steps.len() as u64;
-    let (w, h) = (u64::from(e.head[0].width), u64::from(e.head[0].height));
-    for (key, frames) in [("rgb", &e.head), ("rgb_wrist", &e.wrist)] {
-        let rgb: Vec<u8> = frames[steps.clone()].iter().flat_map(|f| f.rgb.iter().copied()).collect();
-        group.create_dataset(key, |b| {
-            b.with_u8_data(&rgb).with_shape(&[n, h, w, 3]).with_chunks(&[1, h, w, 3]).with_deflate(DEFLATE_LEVEL);
-        })?;
-    }
-    for (key, frames) in [("depth", &e.head), ("depth_wrist", &e.wrist)] {
-        let depth: Vec<f32> = frames[steps.clone()]
-            .iter()
-            .flat_map(|f| f.depth.iter().map(|d| (d / DEPTH_RANGE_M).clamp(0.0, 1.0)))
-            .collect();
-        group.create_dataset(key, |b| {
-            b.with_f32_data(&depth).with_shape(&[n, h, w, 1]).with_chunks(&[1, h, w, 1]).with_deflate(DEFLATE_LEVEL);
-        })?;
-    }
-    let rays = e.scans[0].len() as u64;
-    let scan: Vec<f32> = e.scans[steps.clone()].iter().flatten().copied().collect();
-    group.create_dataset("scan", |b| {
-        b.with_f32_data(&scan).with_shape(&[n, rays]);
-    })?;
-    let lowdim = &e.lowdim[steps];
-    let keys: [LowDimKey; 4] = [
-        ("proprio", 10, |o| o.proprio.proprio_vector().to_vec()),
-        ("proprio_nav", 2, |o| o.proprio.base_velocity.to_vec()),
-        ("gt_nav", 4, |o| o.gt_nav().to_vec()),
-        ("object", 7, |o| o.object.to_vec()),
-    ];
-    for (key, dim, value) in keys {
-        let values: Vec<f32> = lowdim.iter().flat_map(value).collect();
-        group.create_dataset(key, |b| {
-            b.with_f32_data(&values).with_shape(&[n, dim as u64]);
+    for key in observation_arrays(e, steps) {
+        let mut shape = vec![n];
+        shape.extend(key.shape.iter().map(|&d| d as u64));
+        // Images one frame per chunk, deflated; the rest as is.
+        let image = key.shape.len() == 3;
+        let mut chunks = shape.clone();
+        chunks[0] = 1;
+        group.create_dataset(key.name, |b| {
+            let b = match &key.values {
+                KeyValues::U8(v) => b.with_u8_data(v),
+                KeyValues::F32(v) => b.with_f32_data(v),
+            };
+            let b = b.with_shape(&shape);
+            if image {
+                b.with_chunks(&chunks).with_deflate(DEFLATE_LEVEL);
+            }
         })?;
     }
     Ok(())

@@ -1,0 +1,94 @@
+//! An episode's observations as named arrays, with robomimic's MoMaRT key names: what the
+//! robomimic export writes and what training reads.
+
+use std::ops::Range;
+
+use super::DEPTH_RANGE_M;
+use crate::episode::EpisodeData;
+
+/// The element type of a key.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KeyType {
+    /// Bytes (RGB images).
+    U8,
+    /// 32-bit floats.
+    F32,
+}
+
+impl KeyType {
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            KeyType::U8 => 1,
+            KeyType::F32 => 4,
+        }
+    }
+}
+
+/// The values of one key over a range of steps.
+#[derive(Clone, Debug, PartialEq)]
+pub enum KeyValues {
+    /// For [`KeyType::U8`].
+    U8(Vec<u8>),
+    /// For [`KeyType::F32`].
+    F32(Vec<f32>),
+}
+
+/// One key over a range of steps: `steps x shape` values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KeyArray {
+    /// `rgb`, `depth_wrist`, `proprio`, ...
+    pub name: &'static str,
+    /// The shape of one step's value (`[h, w, 3]` for RGB, `[10]` for proprio).
+    pub shape: Vec<usize>,
+    /// Its values.
+    pub values: KeyValues,
+}
+
+/// The observation keys an episode holds, in this order: `rgb`, `rgb_wrist` (u8 `h x w x 3`), `depth`, `depth_wrist` (f32 `h x w x 1`,
+/// metres / [`DEPTH_RANGE_M`] clipped to [0, 1]), `scan` (f32 rays), `proprio` (10), `proprio_nav`
+/// (2), `gt_nav` (4), `object` (7). Camera and scan keys are left out when the episode has none.
+/// `steps` indexes observations; `actions` over `steps` needs `steps.end <= episode.steps()`.
+pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
+    let mut keys = Vec::new();
+    for (name, frames) in [("rgb", &e.head), ("rgb_wrist", &e.wrist)] {
+        if let Some(first) = frames.first() {
+            let rgb = frames[steps.clone()].iter().flat_map(|f| f.rgb.iter().copied()).collect();
+            let shape = vec![first.height as usize, first.width as usize, 3];
+            keys.push(KeyArray { name, shape, values: KeyValues::U8(rgb) });
+        }
+    }
+    for (name, frames) in [("depth", &e.head), ("depth_wrist", &e.wrist)] {
+        if let Some(first) = frames.first() {
+            let depth = frames[steps.clone()]
+                .iter()
+                .flat_map(|f| f.depth.iter().map(|d| (d / DEPTH_RANGE_M).clamp(0.0, 1.0)))
+                .collect();
+            let shape = vec![first.height as usize, first.width as usize, 1];
+            keys.push(KeyArray { name, shape, values: KeyValues::F32(depth) });
+        }
+    }
+    if let Some(first) = e.scans.first() {
+        let scan = e.scans[steps.clone()].iter().flatten().copied().collect();
+        keys.push(KeyArray { name: "scan", shape: vec![first.len()], values: KeyValues::F32(scan) });
+    }
+    let lowdim = &e.lowdim[steps];
+    let lowdim_keys: [(&'static str, usize, fn(&crate::episode::LowDimRecord) -> Vec<f32>); 4] = [
+        ("proprio", 10, |o| o.proprio.proprio_vector().to_vec()),
+        ("proprio_nav", 2, |o| o.proprio.base_velocity.to_vec()),
+        ("gt_nav", 4, |o| o.gt_nav().to_vec()),
+        ("object", 7, |o| o.object.to_vec()),
+    ];
+    for (name, dim, value) in lowdim_keys {
+        let values = lowdim.iter().flat_map(value).collect();
+        keys.push(KeyArray { name, shape: vec![dim], values: KeyValues::F32(values) });
+    }
+    keys
+}
+
+/// The actions applied at `steps` (`steps x 10`).
+pub fn action_array(e: &EpisodeData, steps: Range<usize>) -> KeyArray {
+    let values = e.actions[steps].iter().flat_map(|a| a.action).collect();
+    KeyArray { name: "actions", shape: vec![crate::ACTION_DIM], values: KeyValues::F32(values) }
+}
