@@ -74,7 +74,7 @@ pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray>
         keys.push(KeyArray { name: "scan", shape: vec![first.len()], values: KeyValues::F32(scan) });
     }
     let lowdim = &e.lowdim[steps];
-    let lowdim_keys: [(&'static str, usize, fn(&crate::episode::LowDimRecord) -> Vec<f32>); 4] = [
+    let lowdim_keys: [LowDimKey; 4] = [
         ("proprio", 10, |o| o.proprio.proprio_vector().to_vec()),
         ("proprio_nav", 2, |o| o.proprio.base_velocity.to_vec()),
         ("gt_nav", 4, |o| o.gt_nav().to_vec()),
@@ -86,6 +86,9 @@ pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray>
     }
     keys
 }
+
+/// A low-dimensional key: its name, width, and how to read it off a record.
+type LowDimKey = (&'static str, usize, fn(&crate::episode::LowDimRecord) -> Vec<f32>);
 
 /// The actions applied at `steps` (`steps x 10`).
 pub fn action_array(e: &EpisodeData, steps: Range<usize>) -> KeyArray {

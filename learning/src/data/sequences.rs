@@ -1,0 +1,138 @@
+//! Training windows: every start step of every episode of a split, `T` steps long (robomimic's
+//! convention: windows past an episode's end repeat its last step), drawn in a seeded order and
+//! gathered into batches `[B, T, ...]`.
+
+use rand::SeedableRng as _;
+use rand::seq::SliceRandom as _;
+use rand_chacha::ChaCha8Rng;
+
+use super::cache::DatasetCache;
+use super::{DataError, DataResult};
+use momart_sim::dataset::KeyType;
+
+/// Splits the cache's episodes into training and validation sets by episode (never by step, so
+/// no validation window shares an episode with a training one): every `valid_every`-th episode of
+/// a seeded shuffle is for validation. Returns (train, valid) episode indices, sorted.
+pub fn split_by_episode(cache: &DatasetCache, valid_every: usize, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut order: Vec<usize> = (0..cache.header().episodes.len()).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
+    let (mut train, mut valid) = (Vec::new(), Vec::new());
+    for (i, e) in order.into_iter().enumerate() {
+        if valid_every > 0 && i % valid_every == valid_every - 1 { valid.push(e) } else { train.push(e) }
+    }
+    train.sort_unstable();
+    valid.sort_unstable();
+    (train, valid)
+}
+
+/// One key's values in a batch.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BatchValues {
+    /// Images, as stored.
+    U8(Vec<u8>),
+    /// Everything else.
+    F32(Vec<f32>),
+}
+
+/// A batch: per key, `[batch, seq_len, shape...]` values, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Batch {
+    /// Windows in the batch.
+    pub batch: usize,
+    /// Steps per window.
+    pub seq_len: usize,
+    /// `(key, shape of one step, values)`.
+    pub keys: Vec<(String, Vec<usize>, BatchValues)>,
+}
+
+impl Batch {
+    /// The values of `key`.
+    pub fn get(&self, key: &str) -> Option<&BatchValues> {
+        self.keys.iter().find(|(k, _, _)| k == key).map(|(_, _, v)| v)
+    }
+}
+
+/// Draws windows of a split in a seeded order, epoch after epoch.
+#[derive(Debug)]
+pub struct SequenceSampler {
+    windows: Vec<(usize, u64)>,
+    seq_len: u64,
+    keys: Vec<String>,
+    rng: ChaCha8Rng,
+    next: usize,
+    scratch: Vec<u8>,
+}
+
+impl SequenceSampler {
+    /// Windows of `seq_len` steps starting at every step of `episodes`, reading `keys`.
+    pub fn new(cache: &DatasetCache, episodes: &[usize], keys: &[&str], seq_len: usize, seed: u64) -> DataResult<Self> {
+        if seq_len == 0 {
+            return Err(DataError::Usage("a sequence is at least 1 step long".into()));
+        }
+        for k in keys {
+            cache.key(k)?;
+        }
+        let mut windows = Vec::new();
+        for &e in episodes {
+            let steps = cache
+                .header()
+                .episodes
+                .get(e)
+                .ok_or_else(|| DataError::Usage(format!("no episode {e} in the cache")))?
+                .steps;
+            windows.extend((0..steps).map(|start| (e, start)));
+        }
+        if windows.is_empty() {
+            return Err(DataError::Usage("the split has no steps".into()));
+        }
+        let mut sampler = Self {
+            windows,
+            seq_len: seq_len as u64,
+            keys: keys.iter().map(|k| (*k).to_owned()).collect(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            next: 0,
+            scratch: Vec::new(),
+        };
+        sampler.windows.shuffle(&mut sampler.rng);
+        Ok(sampler)
+    }
+
+    /// Windows per epoch.
+    pub fn len(&self) -> usize {
+        self.windows.len()
+    }
+
+    /// Whether there are none (never: [`SequenceSampler::new`] refuses that).
+    pub fn is_empty(&self) -> bool {
+        self.windows.is_empty()
+    }
+
+    /// The next `batch` windows (reshuffled at each epoch's end).
+    pub fn next_batch(&mut self, cache: &DatasetCache, batch: usize) -> DataResult<Batch> {
+        let mut picked = Vec::with_capacity(batch);
+        for _ in 0..batch {
+            if self.next == self.windows.len() {
+                self.windows.shuffle(&mut self.rng);
+                self.next = 0;
+            }
+            picked.push(self.windows[self.next]);
+            self.next += 1;
+        }
+        let mut keys = Vec::with_capacity(self.keys.len());
+        for name in &self.keys {
+            let key = cache.key(name)?;
+            self.scratch.clear();
+            for &(episode, start) in &picked {
+                cache.read_window(key, episode, start, self.seq_len, &mut self.scratch)?;
+            }
+            let values = match key.dtype {
+                KeyType::U8 => BatchValues::U8(self.scratch.clone()),
+                KeyType::F32 => BatchValues::F32(
+                    self.scratch.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+                ),
+            };
+            keys.push((name.clone(), key.shape.clone(), values));
+        }
+        Ok(Batch { batch, seq_len: self.seq_len as usize, keys })
+    }
+}

@@ -1,0 +1,6 @@
+//! `momart-learning`: imitation learning from recorded episodes (issue 7 onward).
+//!
+//! - [`data`]: a dataset folder decoded once into a cache file that training reads sequences
+//!   from with one read per key, memory bounded whatever the dataset's size.
+
+pub mod data;

@@ -1,0 +1,134 @@
+//! The episode cache holds exactly what the episode files hold, windows pad like robomimic's,
+//! splits are by episode, and damaged caches are refused with a reason.
+
+use std::path::Path;
+
+use momart_learning::data::{BatchValues, DataError, DatasetCache, SequenceSampler, build_cache, split_by_episode};
+use momart_sim::dataset::{KeyValues, action_array, observation_arrays};
+use momart_sim::episode::{EpisodeWriter, Source, read_episode};
+use momart_sim::{Env, EnvConfig, exercise_action};
+
+const STEPS: [u32; 3] = [12, 20, 7];
+
+/// A folder of three short episodes of the exercise action sequence.
+fn dataset(dir: &Path) {
+    for (i, steps) in STEPS.iter().enumerate() {
+        let mut env = Env::new(EnvConfig::new("lift-bowl"), i as u64).expect("env");
+        let first = env.observe();
+        let path = dir.join(format!("episode-{i}.mcap"));
+        let mut writer = EpisodeWriter::create(&path, &env, Source::Expert, &first).expect("writer");
+        for s in 0..*steps {
+            let action = exercise_action(s + 7 * i as u32);
+            let outcome = env.step(&action).expect("step");
+            writer.record(&env, &action, None, &outcome).expect("record");
+        }
+        writer.finish(&env, false).expect("finish");
+    }
+}
+
+fn bytes_of(values: &KeyValues) -> Vec<u8> {
+    match values {
+        KeyValues::U8(v) => v.clone(),
+        KeyValues::F32(v) => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    }
+}
+
+#[test]
+fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
+    let dir = tempfile::tempdir().expect("tmp");
+    dataset(dir.path());
+    let e = build_cache(dir.path(), &dir.path().join("train.cache"), false, |_| {}).expect_err("no successes");
+    assert!(matches!(e, DataError::Usage(_)) && e.to_string().contains("no successful episodes"), "{e}");
+    let out = dir.path().join("train.cache");
+    let header = build_cache(dir.path(), &out, true, |_| {}).expect("cache");
+    assert_eq!(header.total_steps, STEPS.iter().map(|&s| u64::from(s)).sum::<u64>());
+    let names: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
+    assert_eq!(&names[..3], ["actions", "rgb", "rgb_wrist"]);
+    assert!(names.contains(&"proprio") && names.contains(&"scan") && names.contains(&"depth"));
+
+    let cache = DatasetCache::open(&out).expect("open");
+    assert!(cache.is_current());
+    for (i, episode) in cache.header().episodes.iter().enumerate() {
+        let data = read_episode(&dir.path().join(&episode.file)).expect("episode");
+        let (start, len) = (3u64, 4u64);
+        let range = start as usize..(start + len) as usize;
+        let mut expected = vec![action_array(&data, range.clone())];
+        expected.extend(observation_arrays(&data, range));
+        for array in expected {
+            let key = cache.key(array.name).expect("key");
+            let mut got = Vec::new();
+            cache.read_window(key, i, start, len, &mut got).expect("read");
+            assert_eq!(got, bytes_of(&array.values), "episode {i}, key {}", array.name);
+        }
+    }
+
+    // Episode 2 has 7 steps: a window from step 5 of 6 steps is 5, 6, 6, 6, 6, 6.
+    let key = cache.key("actions").expect("actions");
+    let mut window = Vec::new();
+    cache.read_window(key, 2, 5, 6, &mut window).expect("read");
+    let frame = key.frame_bytes as usize;
+    let mut last_two = Vec::new();
+    cache.read_window(key, 2, 5, 2, &mut last_two).expect("read");
+    assert_eq!(&window[..2 * frame], &last_two[..]);
+    for i in 2..6 {
+        assert_eq!(&window[i * frame..(i + 1) * frame], &last_two[frame..], "step {i} repeats the last");
+    }
+    assert!(cache.read_window(key, 2, 7, 1, &mut window).is_err(), "a window starts inside its episode");
+    assert!(cache.key("sound").expect_err("no such key").to_string().contains("proprio"));
+
+    // A changed episode file makes the cache stale.
+    std::fs::write(dir.path().join("episode-1.mcap"), b"changed").expect("write");
+    assert!(!cache.is_current());
+}
+
+#[test]
+fn splits_are_by_episode_and_batches_have_the_asked_shape() {
+    let dir = tempfile::tempdir().expect("tmp");
+    dataset(dir.path());
+    let out = dir.path().join("train.cache");
+    build_cache(dir.path(), &out, true, |_| {}).expect("cache");
+    let cache = DatasetCache::open(&out).expect("open");
+    let (train, valid) = split_by_episode(&cache, 3, 5);
+    assert_eq!((train.len(), valid.len()), (2, 1));
+    assert!(train.iter().all(|e| !valid.contains(e)));
+    assert_eq!(split_by_episode(&cache, 3, 5), (train.clone(), valid.clone()), "the same seed, the same split");
+
+    let mut sampler = SequenceSampler::new(&cache, &train, &["actions", "rgb", "proprio"], 10, 1).expect("sampler");
+    let steps: u64 = train.iter().map(|&e| cache.header().episodes[e].steps).sum();
+    assert_eq!(sampler.len() as u64, steps, "a window starts at every step");
+    let batch = sampler.next_batch(&cache, 4).expect("batch");
+    assert_eq!((batch.batch, batch.seq_len), (4, 10));
+    let Some(BatchValues::F32(actions)) = batch.get("actions") else { panic!("actions are f32") };
+    assert_eq!(actions.len(), 4 * 10 * 10);
+    assert!(actions.iter().all(|a| (-1.0..=1.0).contains(a)));
+    let Some(BatchValues::U8(rgb)) = batch.get("rgb") else { panic!("rgb is u8") };
+    let shape = &cache.key("rgb").expect("rgb").shape;
+    assert_eq!(rgb.len(), 4 * 10 * shape.iter().product::<usize>());
+    // Many batches go round the epoch and reshuffle without error.
+    for _ in 0..20 {
+        sampler.next_batch(&cache, 4).expect("batch");
+    }
+    assert!(SequenceSampler::new(&cache, &train, &["actions"], 0, 1).is_err());
+}
+
+#[test]
+fn damaged_or_foreign_caches_are_refused_with_a_reason() {
+    let dir = tempfile::tempdir().expect("tmp");
+    dataset(dir.path());
+    let out = dir.path().join("train.cache");
+    build_cache(dir.path(), &out, true, |_| {}).expect("cache");
+    let bytes = std::fs::read(&out).expect("read");
+    let cut = dir.path().join("cut.cache");
+    std::fs::write(&cut, &bytes[..bytes.len() - 100]).expect("write");
+    let e = DatasetCache::open(&cut).expect_err("cut short");
+    assert!(e.to_string().contains("cut short") && e.to_string().contains("cut.cache"), "{e}");
+    let foreign = dir.path().join("episode-0.mcap");
+    let e = DatasetCache::open(&foreign).expect_err("not a cache");
+    assert!(e.to_string().contains("not a momart cache"), "{e}");
+    let mut newer = bytes.clone();
+    newer[12] = 99;
+    let newer_path = dir.path().join("newer.cache");
+    std::fs::write(&newer_path, newer).expect("write");
+    assert!(DatasetCache::open(&newer_path).expect_err("newer").to_string().contains("version 99"));
+    assert!(!dir.path().join("train.partial").exists(), "no partial file is left behind");
+}
