@@ -196,10 +196,15 @@ pub fn build_cache(dir: &Path, out: &Path, all: bool, mut progress: impl FnMut(&
     head.extend_from_slice(&json);
     head.resize(data_start as usize, 0);
     file.write_all_at(&head, 0).map_err(io("cannot write", &partial))?;
+    let mut first = Some(first);
     for (episode, entry) in header.episodes.iter().zip(&entries) {
         progress(&episode.file);
         let path = dir.join(&entry.file);
-        let data = if episode.first == 0 { first.clone() } else { read_episode(&path)? };
+        // The first episode was read for the key shapes already.
+        let data = match first.take() {
+            Some(data) => data,
+            None => read_episode(&path)?,
+        };
         let steps = episode.steps as usize;
         let mut arrays = vec![action_array(&data, 0..steps)];
         arrays.extend(observation_arrays(&data, 0..steps));

@@ -1,0 +1,159 @@
+//! The networks against values computed independently (numpy, to PyTorch's and robomimic's
+//! conventions: tests/fixtures/make_fixtures.py), and their gradients against finite differences.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarBuilder;
+use momart_learning::model::{Gmm, StackedLstm};
+use serde_json::Value;
+
+fn fixture(name: &str) -> Value {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name);
+    serde_json::from_str(&std::fs::read_to_string(&path).expect("fixture")).expect("json")
+}
+
+/// A nested JSON array as a tensor.
+fn tensor(v: &Value, dtype: DType) -> Tensor {
+    fn walk(v: &Value, shape: &mut Vec<usize>, out: &mut Vec<f64>, depth: usize) {
+        match v {
+            Value::Array(items) => {
+                if shape.len() == depth {
+                    shape.push(items.len());
+                }
+                for item in items {
+                    walk(item, shape, out, depth + 1);
+                }
+            }
+            other => out.push(other.as_f64().expect("a number")),
+        }
+    }
+    let (mut shape, mut values) = (Vec::new(), Vec::new());
+    walk(v, &mut shape, &mut values, 0);
+    Tensor::from_vec(values, shape, &Device::Cpu).expect("tensor").to_dtype(dtype).expect("dtype")
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b)
+        .expect("sub")
+        .abs()
+        .expect("abs")
+        .flatten_all()
+        .expect("flat")
+        .max(0)
+        .expect("max")
+        .to_dtype(DType::F64)
+        .expect("f64")
+        .to_scalar::<f64>()
+        .expect("scalar")
+}
+
+#[test]
+fn the_gmm_log_likelihood_matches_an_independent_computation() {
+    let f = fixture("gmm_nll.json");
+    for dtype in [DType::F32, DType::F64] {
+        let gmm = Gmm::from_raw(
+            &tensor(&f["raw_means"], dtype),
+            &tensor(&f["raw_scales"], dtype),
+            &tensor(&f["logits"], dtype),
+            f["min_std"].as_f64().expect("min_std"),
+        )
+        .expect("gmm");
+        let log_prob = gmm.log_prob(&tensor(&f["actions"], dtype)).expect("log_prob");
+        let expected = tensor(&f["log_prob"], dtype);
+        let tolerance = if dtype == DType::F32 { 1e-3 } else { 1e-9 };
+        assert!(max_abs_diff(&log_prob, &expected) < tolerance, "{dtype:?}: {log_prob} vs {expected}");
+    }
+}
+
+fn lstm_from_fixture(f: &Value, dtype: DType) -> StackedLstm {
+    let mut weights = HashMap::new();
+    for (k, layer) in f["layers"].as_array().expect("layers").iter().enumerate() {
+        for name in ["weight_ih", "weight_hh", "bias_ih", "bias_hh"] {
+            weights.insert(format!("{name}_l{k}"), tensor(&layer[name], dtype));
+        }
+    }
+    let vb = VarBuilder::from_tensors(weights, dtype, &Device::Cpu);
+    let (inputs, hidden) =
+        (f["inputs"].as_u64().expect("inputs") as usize, f["hidden"].as_u64().expect("hidden") as usize);
+    StackedLstm::new(inputs, hidden, f["layers"].as_array().expect("layers").len(), vb).expect("lstm")
+}
+
+#[test]
+fn the_lstm_forward_pass_matches_an_independent_computation() {
+    let f = fixture("lstm.json");
+    let lstm = lstm_from_fixture(&f, DType::F64);
+    let xs = tensor(&f["xs"], DType::F64);
+    let (outputs, state) =
+        lstm.forward_seq(&xs, &lstm.zero_state(xs.dim(0).expect("batch")).expect("zero")).expect("forward");
+    assert!(max_abs_diff(&outputs, &tensor(&f["outputs"], DType::F64)) < 1e-9);
+    for (k, s) in state.iter().enumerate() {
+        assert!(max_abs_diff(&s.h, &tensor(&f["final_h"][k], DType::F64)) < 1e-9, "layer {k} h");
+        assert!(max_abs_diff(&s.c, &tensor(&f["final_c"][k], DType::F64)) < 1e-9, "layer {k} c");
+    }
+    // Step by step gives the same as the whole sequence (rollouts carry the state).
+    let mut state = lstm.zero_state(3).expect("zero");
+    let mut last = None;
+    for t in 0..xs.dim(1).expect("steps") {
+        let (out, next) =
+            lstm.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("squeeze"), &state).expect("step");
+        state = next;
+        last = Some(out);
+    }
+    assert!(max_abs_diff(&last.expect("out"), &tensor(&f["final_h"][1], DType::F64)) < 1e-12);
+}
+
+/// Compares `d loss / d var` from backprop with central differences, for every element of `var`.
+fn check_gradient(var: &Var, loss: impl Fn() -> Tensor) {
+    let grads = loss().backward().expect("backward");
+    let analytic: Vec<f64> = grads.get(var).expect("a gradient").flatten_all().expect("flat").to_vec1().expect("vec");
+    let base: Vec<f64> = var.as_tensor().flatten_all().expect("flat").to_vec1().expect("vec");
+    let eps = 1e-6;
+    for (i, &g) in analytic.iter().enumerate() {
+        let at = |delta: f64| {
+            let mut v = base.clone();
+            v[i] += delta;
+            var.set(&Tensor::from_vec(v, var.shape(), &Device::Cpu).expect("t")).expect("set");
+            loss().to_scalar::<f64>().expect("scalar")
+        };
+        let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
+        assert!(
+            (numeric - g).abs() < 1e-5 * (1.0 + numeric.abs()),
+            "element {i}: backprop {g}, finite differences {numeric}"
+        );
+    }
+    var.set(&Tensor::from_vec(base, var.shape(), &Device::Cpu).expect("t")).expect("reset");
+}
+
+#[test]
+fn the_gmm_loss_gradients_match_finite_differences() {
+    let f = fixture("gmm_nll.json");
+    let small = |v: &Value| tensor(v, DType::F64).narrow(0, 0, 2).expect("two");
+    let raw_means = Var::from_tensor(&small(&f["raw_means"])).expect("var");
+    let raw_scales = Var::from_tensor(&small(&f["raw_scales"])).expect("var");
+    let logits = Var::from_tensor(&small(&f["logits"])).expect("var");
+    let actions = small(&f["actions"]);
+    let loss = || {
+        Gmm::from_raw(raw_means.as_tensor(), raw_scales.as_tensor(), logits.as_tensor(), 0.01)
+            .expect("gmm")
+            .nll(&actions)
+            .expect("nll")
+    };
+    for var in [&raw_means, &raw_scales, &logits] {
+        check_gradient(var, loss);
+    }
+}
+
+#[test]
+fn the_lstm_gradients_match_finite_differences() {
+    let f = fixture("lstm.json");
+    let xs =
+        Var::from_tensor(&tensor(&f["xs"], DType::F64).narrow(0, 0, 1).expect("one").narrow(1, 0, 3).expect("three"))
+            .expect("var");
+    let lstm = lstm_from_fixture(&f, DType::F64);
+    let loss = || {
+        let (out, _) = lstm.forward_seq(xs.as_tensor(), &lstm.zero_state(1).expect("zero")).expect("forward");
+        out.sqr().expect("sqr").sum_all().expect("sum")
+    };
+    check_gradient(&xs, loss);
+}
