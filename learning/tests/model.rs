@@ -157,3 +157,37 @@ fn the_lstm_gradients_match_finite_differences() {
     };
     check_gradient(&xs, loss);
 }
+
+#[test]
+fn spatial_softmax_finds_a_bright_spot_where_it_is() {
+    // One keypoint map, sharply peaked at column 3 of 5 and row 0 of 3.
+    let mut values = vec![-50.0f32; 15];
+    values[3] = 50.0;
+    let maps = Tensor::from_vec(values, (1, 1, 3, 5), &Device::Cpu).expect("maps");
+    let points: Vec<f32> = momart_learning::model::spatial_softmax(&maps)
+        .expect("softmax")
+        .flatten_all()
+        .expect("flat")
+        .to_vec1()
+        .expect("vec");
+    assert!((points[0] - 0.5).abs() < 1e-4 && (points[1] + 1.0).abs() < 1e-4, "{points:?}");
+}
+
+#[test]
+fn the_image_encoder_trains_on_120x90_images_where_candles_conv_backward_would_fail() {
+    use momart_learning::model::{ImageEncoder, ImageEncoderConfig};
+    let varmap = candle_nn::VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let config = ImageEncoderConfig { channels: 3, keypoints: 8, features: 16 };
+    let encoder = ImageEncoder::new(config, vb).expect("encoder");
+    let images = Tensor::rand(0f32, 1f32, (2, 3, 90, 120), &Device::Cpu).expect("images");
+    let features = encoder.forward(&images).expect("forward");
+    assert_eq!(features.dims(), &[2, 16]);
+    let loss = features.sqr().expect("sqr").mean_all().expect("mean");
+    let grads = loss.backward().expect("backward through 45x60 and 23x30 maps");
+    for var in varmap.all_vars() {
+        let g = grads.get(&var).expect("every weight has a gradient");
+        let norm = g.sqr().expect("sqr").sum_all().expect("sum").to_scalar::<f32>().expect("scalar");
+        assert!(norm.is_finite(), "finite gradients");
+    }
+}
