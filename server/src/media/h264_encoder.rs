@@ -94,11 +94,6 @@ impl H264Encoder {
         Ok(Self { encoder, settings, frames: 0 })
     }
 
-    /// The settings it was made with.
-    pub fn settings(&self) -> EncoderSettings {
-        self.settings
-    }
-
     /// Makes the next frame an IDR (a receiver asked: PLI or FIR).
     pub fn request_keyframe(&mut self) {
         self.encoder.force_intra_frame();

@@ -45,7 +45,6 @@ struct Shared {
 pub struct VideoStream {
     shared: Arc<Shared>,
     stats: Arc<VideoStats>,
-    settings: EncoderSettings,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -79,12 +78,7 @@ impl VideoStream {
                 })
                 .map_err(EncodeError::Thread)?
         };
-        Ok(Self { shared, stats, settings, thread: Some(thread) })
-    }
-
-    /// The settings of its encoder.
-    pub fn settings(&self) -> EncoderSettings {
-        self.settings
+        Ok(Self { shared, stats, thread: Some(thread) })
     }
 
     /// Hands over a frame taken at `captured`, replacing one still waiting.
