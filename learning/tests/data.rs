@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use momart_learning::data::{BatchValues, DataError, DatasetCache, SequenceSampler, build_cache, split_by_episode};
+use momart_learning::data::{DataError, DatasetCache, SequenceSampler, build_cache, split_by_episode};
 use momart_sim::dataset::{KeyValues, action_array, observation_arrays};
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, exercise_action};
@@ -98,10 +98,10 @@ fn splits_are_by_episode_and_batches_have_the_asked_shape() {
     assert_eq!(sampler.len() as u64, steps, "a window starts at every step");
     let batch = sampler.next_batch(&cache, 4).expect("batch");
     assert_eq!((batch.batch, batch.seq_len), (4, 10));
-    let Some(BatchValues::F32(actions)) = batch.get("actions") else { panic!("actions are f32") };
+    let Some(KeyValues::F32(actions)) = batch.get("actions") else { panic!("actions are f32") };
     assert_eq!(actions.len(), 4 * 10 * 10);
     assert!(actions.iter().all(|a| (-1.0..=1.0).contains(a)));
-    let Some(BatchValues::U8(rgb)) = batch.get("rgb") else { panic!("rgb is u8") };
+    let Some(KeyValues::U8(rgb)) = batch.get("rgb") else { panic!("rgb is u8") };
     let shape = &cache.key("rgb").expect("rgb").shape;
     assert_eq!(rgb.len(), 4 * 10 * shape.iter().product::<usize>());
     // Many batches go round the epoch and reshuffle without error.

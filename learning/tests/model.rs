@@ -4,7 +4,6 @@
 use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::VarBuilder;
 use momart_learning::model::{Gmm, StackedLstm};
 use serde_json::Value;
 
@@ -73,7 +72,7 @@ fn lstm_from_fixture(f: &Value, dtype: DType) -> StackedLstm {
             weights.insert(format!("{name}_l{k}"), tensor(&layer[name], dtype));
         }
     }
-    let vb = VarBuilder::from_tensors(weights, dtype, &Device::Cpu);
+    let vb = candle_nn::VarBuilder::from_tensors(weights, dtype, &Device::Cpu);
     let (inputs, hidden) =
         (f["inputs"].as_u64().expect("inputs") as usize, f["hidden"].as_u64().expect("hidden") as usize);
     StackedLstm::new(inputs, hidden, f["layers"].as_array().expect("layers").len(), vb).expect("lstm")
@@ -175,19 +174,18 @@ fn spatial_softmax_finds_a_bright_spot_where_it_is() {
 
 #[test]
 fn the_image_encoder_trains_on_120x90_images_where_candles_conv_backward_would_fail() {
-    use momart_learning::model::{ImageEncoder, ImageEncoderConfig};
-    let varmap = candle_nn::VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let config = ImageEncoderConfig { channels: 3, keypoints: 8, features: 16 };
-    let encoder = ImageEncoder::new(config, vb).expect("encoder");
+    use momart_learning::model::{ImageEncoder, ImageEncoderConfig, ImageTrunk, Parameters};
+    let params = Parameters::seeded(1, DType::F32, &Device::Cpu);
+    let config = ImageEncoderConfig { channels: 3, trunk: ImageTrunk::Light, keypoints: 8, features: 16 };
+    let encoder = ImageEncoder::new(config, params.var_builder()).expect("encoder");
     let images = Tensor::rand(0f32, 1f32, (2, 3, 90, 120), &Device::Cpu).expect("images");
-    let features = encoder.forward(&images).expect("forward");
+    let features = encoder.forward(&images, true).expect("forward");
     assert_eq!(features.dims(), &[2, 16]);
     let loss = features.sqr().expect("sqr").mean_all().expect("mean");
-    let grads = loss.backward().expect("backward through 45x60 and 23x30 maps");
-    for var in varmap.all_vars() {
-        let g = grads.get(&var).expect("every weight has a gradient");
+    let grads = loss.backward().expect("backward through 45x60 and 22x30 maps");
+    for (name, var) in params.vars() {
+        let g = grads.get(&var).unwrap_or_else(|| panic!("{name} has a gradient"));
         let norm = g.sqr().expect("sqr").sum_all().expect("sum").to_scalar::<f32>().expect("scalar");
-        assert!(norm.is_finite(), "finite gradients");
+        assert!(norm.is_finite() && norm > 0.0, "{name}: gradient norm {norm}");
     }
 }

@@ -5,7 +5,7 @@ mod cache;
 mod sequences;
 
 pub use cache::{CACHE_VERSION, CacheHeader, CachedEpisode, CachedKey, DatasetCache, build_cache};
-pub use sequences::{Batch, BatchValues, SequenceSampler, split_by_episode};
+pub use sequences::{Batch, SequenceSampler, split_by_episode};
 
 use std::path::PathBuf;
 

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::cache::DatasetCache;
 use super::{DataError, DataResult};
-use momart_sim::dataset::KeyType;
+use momart_sim::dataset::{KeyType, KeyValues};
 
 /// Splits the cache's episodes into training and validation sets by episode (never by step, so
 /// no validation window shares an episode with a training one): every `valid_every`-th episode of
@@ -25,15 +25,6 @@ pub fn split_by_episode(cache: &DatasetCache, valid_every: usize, seed: u64) -> 
     (train, valid)
 }
 
-/// One key's values in a batch.
-#[derive(Clone, Debug, PartialEq)]
-pub enum BatchValues {
-    /// Images, as stored.
-    U8(Vec<u8>),
-    /// Everything else.
-    F32(Vec<f32>),
-}
-
 /// A batch: per key, `[batch, seq_len, shape...]` values, row-major.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Batch {
@@ -42,12 +33,12 @@ pub struct Batch {
     /// Steps per window.
     pub seq_len: usize,
     /// `(key, shape of one step, values)`.
-    pub keys: Vec<(String, Vec<usize>, BatchValues)>,
+    pub keys: Vec<(String, Vec<usize>, KeyValues)>,
 }
 
 impl Batch {
     /// The values of `key`.
-    pub fn get(&self, key: &str) -> Option<&BatchValues> {
+    pub fn get(&self, key: &str) -> Option<&KeyValues> {
         self.keys.iter().find(|(k, _, _)| k == key).map(|(_, _, v)| v)
     }
 }
@@ -126,8 +117,8 @@ impl SequenceSampler {
                 cache.read_window(key, episode, start, self.seq_len, &mut self.scratch)?;
             }
             let values = match key.dtype {
-                KeyType::U8 => BatchValues::U8(self.scratch.clone()),
-                KeyType::F32 => BatchValues::F32(
+                KeyType::U8 => KeyValues::U8(self.scratch.clone()),
+                KeyType::F32 => KeyValues::F32(
                     self.scratch.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
                 ),
             };

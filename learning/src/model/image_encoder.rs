@@ -1,70 +1,88 @@
 //! The image encoder: a conv trunk, robomimic's spatial softmax (a 1x1 conv to keypoints, a
 //! softmax over the image, the expected x and y of each on a [-1, 1] grid), then a linear layer.
-//!
-//! The trunk is the light one that trains on a CPU: three 4x4 stride-2 convolutions with 32, 64
-//! and 64 channels and ReLUs (the paper's ResNet-18 is for a GPU). Before each convolution the
-//! input is padded at the bottom and right so that `(size + 2 padding - kernel)` divides by the
-//! stride: candle's conv2d backward fails otherwise (candle issue #1212), and 90x120 images hit it
-//! at the second layer.
 
 use candle_core::{D, DType, Result, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, Linear, Module as _, VarBuilder, conv2d, linear};
+use candle_nn::{Linear, Module as _, VarBuilder, linear};
+
+use super::conv::{Conv, ConvGeometry};
+use super::resnet18::{RESNET18_CHANNELS, ResNet18};
+
+/// Which conv trunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImageTrunk {
+    /// Three 4x4 stride-2 convolutions with 32, 64 and 64 channels and ReLUs: the default, since
+    /// it trains at a usable speed on a CPU.
+    Light,
+    /// The paper's ResNet-18 (11 M weights per camera): for a GPU.
+    Resnet18,
+}
 
 /// The encoder's sizes.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ImageEncoderConfig {
     /// Input channels: 3 for RGB, 1 for depth.
     pub channels: usize,
+    /// The trunk.
+    pub trunk: ImageTrunk,
     /// Keypoints of the spatial softmax (robomimic: 32).
     pub keypoints: usize,
     /// Output features (robomimic: 64).
     pub features: usize,
 }
 
-const KERNEL: usize = 4;
-const STRIDE: usize = 2;
-const PADDING: usize = 1;
-const TRUNK_CHANNELS: [usize; 3] = [32, 64, 64];
+const LIGHT_CHANNELS: [usize; 3] = [32, 64, 64];
+
+#[derive(Clone, Debug)]
+enum Trunk {
+    Light(Vec<Conv>),
+    Resnet18(Box<ResNet18>),
+}
 
 /// Conv trunk, spatial softmax, linear.
 #[derive(Clone, Debug)]
 pub struct ImageEncoder {
-    convs: Vec<Conv2d>,
-    keypoints: Conv2d,
+    trunk: Trunk,
+    keypoints: Conv,
     out: Linear,
-}
-
-/// Extra rows (or columns) that make a convolution's output size exact.
-fn padding_for_stride(size: usize) -> usize {
-    let rest = (size + 2 * PADDING).saturating_sub(KERNEL) % STRIDE;
-    if rest == 0 { 0 } else { STRIDE - rest }
 }
 
 impl ImageEncoder {
     /// An encoder with its weights under `vb`.
     pub fn new(config: ImageEncoderConfig, vb: VarBuilder<'_>) -> Result<Self> {
-        let conv = Conv2dConfig { padding: PADDING, stride: STRIDE, ..Default::default() };
-        let mut convs = Vec::new();
-        let mut channels = config.channels;
-        for (i, &out) in TRUNK_CHANNELS.iter().enumerate() {
-            convs.push(conv2d(channels, out, KERNEL, conv, vb.pp(format!("trunk{i}")))?);
-            channels = out;
-        }
-        let keypoints = conv2d(channels, config.keypoints, 1, Conv2dConfig::default(), vb.pp("keypoints"))?;
+        let (trunk, channels) = match config.trunk {
+            ImageTrunk::Light => {
+                let mut convs = Vec::new();
+                let mut channels = config.channels;
+                for (i, &out) in LIGHT_CHANNELS.iter().enumerate() {
+                    convs.push(Conv::new(channels, out, ConvGeometry::square(4, 2, 1), true, vb.pp(format!("trunk{i}")))?);
+                    channels = out;
+                }
+                (Trunk::Light(convs), channels)
+            }
+            ImageTrunk::Resnet18 => {
+                (Trunk::Resnet18(Box::new(ResNet18::new(config.channels, vb.pp("resnet18"))?)), RESNET18_CHANNELS)
+            }
+        };
+        let keypoints = Conv::new(channels, config.keypoints, ConvGeometry::square(1, 1, 0), true, vb.pp("keypoints"))?;
         let out = linear(2 * config.keypoints, config.features, vb.pp("out"))?;
-        Ok(Self { convs, keypoints, out })
+        Ok(Self { trunk, keypoints, out })
     }
 
     /// Features `[batch, features]` of images `[batch, channels, height, width]` (values in
-    /// [0, 1]).
-    pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
-        let mut x = images.clone();
-        for conv in &self.convs {
-            let (h, w) = (x.dim(2)?, x.dim(3)?);
-            x = x.pad_with_zeros(2, 0, padding_for_stride(h))?.pad_with_zeros(3, 0, padding_for_stride(w))?;
-            x = conv.forward(&x)?.relu()?;
-        }
-        let points = spatial_softmax(&self.keypoints.forward(&x)?)?;
+    /// [0, 1]); `train` selects batch statistics in the ResNet's batch norms.
+    pub fn forward(&self, images: &Tensor, train: bool) -> Result<Tensor> {
+        let maps = match &self.trunk {
+            Trunk::Light(convs) => {
+                let mut x = images.clone();
+                for conv in convs {
+                    x = conv.forward(&x)?.relu()?;
+                }
+                x
+            }
+            Trunk::Resnet18(resnet) => resnet.forward(images, train)?,
+        };
+        let points = spatial_softmax(&self.keypoints.forward(&maps)?)?;
         self.out.forward(&points)
     }
 }

@@ -1,10 +1,28 @@
-//! The networks, in candle: the GMM action head, the recurrent core and the image encoder (the
-//! scan encoder, BC, BC-RNN and BC-TieredRNN follow).
+//! The networks, in candle: encoders per observation key, the recurrent cores, the GMM action
+//! head, and the policies built from them.
 
+mod conv;
 mod gmm;
 mod image_encoder;
+mod mlp;
+mod observation_encoder;
+mod observation_tensors;
+mod parameters;
+mod policy;
 mod recurrent;
+mod resnet18;
+mod scan_encoder;
+mod tiered_rnn;
 
+pub use conv::{Conv, ConvGeometry};
 pub use gmm::{Gmm, GmmConfig, GmmHead, softplus};
-pub use image_encoder::{ImageEncoder, ImageEncoderConfig, spatial_softmax};
+pub use image_encoder::{ImageEncoder, ImageEncoderConfig, ImageTrunk, spatial_softmax};
+pub use mlp::Mlp;
+pub use observation_encoder::{InputKind, ObservationEncoder, ObservationEncoderConfig, ObservationInput};
+pub use observation_tensors::{Crop, MIN_STD, observation_tensors};
+pub use parameters::Parameters;
+pub use policy::{CoreConfig, Policy, PolicyConfig, PolicyState, sample_low_noise};
 pub use recurrent::{LstmStates, StackedLstm};
+pub use resnet18::{RESNET18_CHANNELS, ResNet18};
+pub use scan_encoder::ScanEncoder;
+pub use tiered_rnn::{TierConfig, TieredRnn, TieredRnnConfig, TieredState};

@@ -4,7 +4,10 @@
 use std::ops::Range;
 
 use super::DEPTH_RANGE_M;
-use crate::episode::EpisodeData;
+use crate::Env;
+use crate::episode::{EpisodeData, LowDimRecord};
+use crate::observation::Observation;
+use crate::render::RgbdFrame;
 
 /// The element type of a key.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -46,34 +49,51 @@ pub struct KeyArray {
     pub values: KeyValues,
 }
 
-/// The observation keys an episode holds, in this order: `rgb`, `rgb_wrist` (u8 `h x w x 3`), `depth`, `depth_wrist` (f32 `h x w x 1`,
-/// metres / [`DEPTH_RANGE_M`] clipped to [0, 1]), `scan` (f32 rays), `proprio` (10), `proprio_nav`
-/// (2), `gt_nav` (4), `object` (7). Camera and scan keys are left out when the episode has none.
-/// `steps` indexes observations; `actions` over `steps` needs `steps.end <= episode.steps()`.
+/// The observation keys an episode holds, in this order: `rgb`, `rgb_wrist` (u8 `h x w x 3`),
+/// `depth`, `depth_wrist` (f32 `h x w x 1`, metres / [`DEPTH_RANGE_M`] clipped to [0, 1]), `scan`
+/// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7). Camera and scan keys
+/// are left out when the episode has none. `steps` indexes observations; `actions` over `steps`
+/// needs `steps.end <= episode.steps()`.
 pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
+    fn window<'a, T>(all: &'a [T], steps: &Range<usize>) -> &'a [T] {
+        if all.is_empty() { all } else { &all[steps.clone()] }
+    }
+    arrays(window(&e.head, &steps), window(&e.wrist, &steps), window(&e.scans, &steps), &e.lowdim[steps])
+}
+
+/// The same keys for one live step: what a policy rolled out in the [`Env`] sees, exactly as
+/// training saw the recorded step. Camera and scan keys are left out when the observation has
+/// none.
+pub fn live_observation_arrays(env: &Env, observation: &Observation) -> Vec<KeyArray> {
+    let lowdim = LowDimRecord::with_proprio(env, observation.proprio);
+    let frame = |f: &RgbdFrame| if f.rgb.is_empty() { Vec::new() } else { vec![f.clone()] };
+    let scans = if observation.scan.is_empty() { Vec::new() } else { vec![observation.scan.clone()] };
+    arrays(&frame(&observation.head), &frame(&observation.wrist), &scans, &[lowdim])
+}
+
+/// The keys of a run of steps, one element per step in each slice (or empty slices for absent
+/// sensors).
+fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &[LowDimRecord]) -> Vec<KeyArray> {
     let mut keys = Vec::new();
-    for (name, frames) in [("rgb", &e.head), ("rgb_wrist", &e.wrist)] {
+    for (name, frames) in [("rgb", head), ("rgb_wrist", wrist)] {
         if let Some(first) = frames.first() {
-            let rgb = frames[steps.clone()].iter().flat_map(|f| f.rgb.iter().copied()).collect();
+            let rgb = frames.iter().flat_map(|f| f.rgb.iter().copied()).collect();
             let shape = vec![first.height as usize, first.width as usize, 3];
             keys.push(KeyArray { name, shape, values: KeyValues::U8(rgb) });
         }
     }
-    for (name, frames) in [("depth", &e.head), ("depth_wrist", &e.wrist)] {
+    for (name, frames) in [("depth", head), ("depth_wrist", wrist)] {
         if let Some(first) = frames.first() {
-            let depth = frames[steps.clone()]
-                .iter()
-                .flat_map(|f| f.depth.iter().map(|d| (d / DEPTH_RANGE_M).clamp(0.0, 1.0)))
-                .collect();
+            let depth =
+                frames.iter().flat_map(|f| f.depth.iter().map(|d| (d / DEPTH_RANGE_M).clamp(0.0, 1.0))).collect();
             let shape = vec![first.height as usize, first.width as usize, 1];
             keys.push(KeyArray { name, shape, values: KeyValues::F32(depth) });
         }
     }
-    if let Some(first) = e.scans.first() {
-        let scan = e.scans[steps.clone()].iter().flatten().copied().collect();
+    if let Some(first) = scans.first() {
+        let scan = scans.iter().flatten().copied().collect();
         keys.push(KeyArray { name: "scan", shape: vec![first.len()], values: KeyValues::F32(scan) });
     }
-    let lowdim = &e.lowdim[steps];
     let lowdim_keys: [LowDimKey; 4] = [
         ("proprio", 10, |o| o.proprio.proprio_vector().to_vec()),
         ("proprio_nav", 2, |o| o.proprio.base_velocity.to_vec()),
@@ -88,7 +108,7 @@ pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray>
 }
 
 /// A low-dimensional key: its name, width, and how to read it off a record.
-type LowDimKey = (&'static str, usize, fn(&crate::episode::LowDimRecord) -> Vec<f32>);
+type LowDimKey = (&'static str, usize, fn(&LowDimRecord) -> Vec<f32>);
 
 /// The actions applied at `steps` (`steps x 10`).
 pub fn action_array(e: &EpisodeData, steps: Range<usize>) -> KeyArray {

@@ -35,7 +35,7 @@ impl LowDimRecord {
 
     /// The env's low-dimensional state now, its proprioception already known (from the step's
     /// observation).
-    pub(crate) fn with_proprio(env: &Env, proprio: Proprioception) -> Self {
+    pub fn with_proprio(env: &Env, proprio: Proprioception) -> Self {
         let base = env.world().bodies[env.robot().base].position();
         let forward = base.rotation * rapier3d::math::Vector::X;
         let object = env.scene().body(names::BOWL).map_or([0.0; 7], |b| {

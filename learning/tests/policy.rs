@@ -1,0 +1,198 @@
+//! The convolution, the parameter store, the TieredRNN's schedule and whole policies: values
+//! against candle's own convolution, gradients against finite differences, seeds and files
+//! against themselves.
+
+use candle_core::{DType, Device, Tensor, Var};
+use momart_learning::model::{
+    Conv, ConvGeometry, CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput,
+    Parameters, Policy, PolicyConfig, ResNet18, TierConfig, TieredRnn, TieredRnnConfig,
+};
+
+fn values(t: &Tensor) -> Vec<f64> {
+    t.flatten_all().expect("flat").to_dtype(DType::F64).expect("f64").to_vec1().expect("vec")
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+    values(a).iter().zip(values(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+/// Backprop against central differences for up to `per_var` elements of each variable.
+fn check_gradients(vars: &[(String, Var)], per_var: usize, loss: impl Fn() -> Tensor) {
+    let grads = loss().backward().expect("backward");
+    let eps = 1e-6;
+    for (name, var) in vars {
+        let Some(grad) = grads.get(var) else { continue };
+        let analytic = values(grad);
+        let base = values(var.as_tensor());
+        let step = (base.len() / per_var).max(1);
+        for i in (0..base.len()).step_by(step).take(per_var) {
+            let at = |delta: f64| {
+                let mut v = base.clone();
+                v[i] += delta;
+                var.set(&Tensor::from_vec(v, var.shape(), &Device::Cpu).expect("t")).expect("set");
+                loss().to_scalar::<f64>().expect("scalar")
+            };
+            let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
+            assert!(
+                (numeric - analytic[i]).abs() < 1e-5 * (1.0 + numeric.abs()),
+                "{name}[{i}]: backprop {}, finite differences {numeric}",
+                analytic[i]
+            );
+        }
+        var.set(&Tensor::from_vec(base, var.shape(), &Device::Cpu).expect("t")).expect("reset");
+    }
+}
+
+#[test]
+fn the_convolution_matches_candles_where_candle_works_and_its_gradients_match_finite_differences() {
+    let params = Parameters::seeded(3, DType::F64, &Device::Cpu);
+    for (i, (geometry, size)) in [(ConvGeometry::square(4, 2, 1), (10, 12)), (ConvGeometry::square(3, 1, 1), (7, 9))]
+        .into_iter()
+        .enumerate()
+    {
+        let conv = Conv::new(3, 5, geometry, true, params.var_builder().pp(i.to_string())).expect("conv");
+        let x = Tensor::randn(0f64, 1.0, (2, 3, size.0, size.1), &Device::Cpu).expect("x");
+        let ours = conv.forward(&x).expect("forward");
+        let vars = params.vars();
+        let weight = vars.iter().find(|(n, _)| *n == format!("{i}.weight")).expect("weight").1.as_tensor().clone();
+        let bias = vars.iter().find(|(n, _)| *n == format!("{i}.bias")).expect("bias").1.as_tensor().clone();
+        let theirs = x
+            .conv2d(&weight, geometry.padding.0, geometry.stride.0, 1, 1)
+            .expect("candle conv")
+            .broadcast_add(&bias.reshape((1, 5, 1, 1)).expect("bias"))
+            .expect("add");
+        assert_eq!(ours.dims(), theirs.dims());
+        assert!(max_abs_diff(&ours, &theirs) < 1e-12);
+    }
+    // 9x11 through a 3x3 stride-2 convolution: the case candle's own backward fails on (#1212).
+    let conv = Conv::new(2, 3, ConvGeometry::square(3, 2, 1), true, params.var_builder().pp("odd")).expect("conv");
+    let x = Var::from_tensor(&Tensor::randn(0f64, 1.0, (2, 2, 9, 11), &Device::Cpu).expect("x")).expect("var");
+    let mut vars: Vec<(String, Var)> = params.vars().into_iter().filter(|(n, _)| n.starts_with("odd")).collect();
+    vars.push(("input".into(), x.clone()));
+    check_gradients(&vars, 12, || conv.forward(x.as_tensor()).expect("forward").sqr().expect("sqr").sum_all().expect("sum"));
+    // A 1-D convolution (the scan encoder's) as a 1 x k kernel.
+    let g = ConvGeometry { kernel: (1, 8), stride: (1, 4), padding: (0, 0) };
+    let conv1d = Conv::new(1, 4, g, true, params.var_builder().pp("scan")).expect("conv");
+    let scan = Var::from_tensor(&Tensor::randn(0f64, 1.0, (2, 1, 1, 40), &Device::Cpu).expect("x")).expect("var");
+    assert_eq!(conv1d.forward(scan.as_tensor()).expect("forward").dims(), &[2, 4, 1, 9]);
+    let vars = vec![("scan".to_owned(), scan.clone())];
+    check_gradients(&vars, 10, || conv1d.forward(scan.as_tensor()).expect("f").sqr().expect("s").sum_all().expect("sum"));
+}
+
+#[test]
+fn the_same_seed_gives_the_same_weights_and_a_saved_file_loads_back_exactly() {
+    let build = |seed| {
+        let params = Parameters::seeded(seed, DType::F32, &Device::Cpu);
+        Conv::new(3, 8, ConvGeometry::square(4, 2, 1), true, params.var_builder()).expect("conv");
+        params
+    };
+    let (a, b, c) = (build(7), build(7), build(8));
+    let weights = |p: &Parameters| p.vars().iter().flat_map(|(_, v)| values(v.as_tensor())).collect::<Vec<_>>();
+    assert_eq!(weights(&a), weights(&b));
+    assert_ne!(weights(&a), weights(&c));
+    let dir = tempfile::tempdir().expect("tmp");
+    let path = dir.path().join("w.safetensors");
+    a.save(&path).expect("save");
+    c.load(&path).expect("load");
+    assert_eq!(weights(&a), weights(&c));
+    // A file of another model is refused with the reason.
+    let other = Parameters::seeded(1, DType::F32, &Device::Cpu);
+    Conv::new(3, 4, ConvGeometry::square(4, 2, 1), true, other.var_builder()).expect("conv");
+    let err = other.load(&path).expect_err("shape mismatch").to_string();
+    assert!(err.contains("the model needs"), "{err}");
+}
+
+#[test]
+fn the_resnet18_trunk_reduces_by_32_with_512_channels_in_both_modes() {
+    let params = Parameters::seeded(1, DType::F32, &Device::Cpu);
+    let resnet = ResNet18::new(1, params.var_builder()).expect("resnet");
+    let x = Tensor::rand(0f32, 1f32, (2, 1, 84, 112), &Device::Cpu).expect("x");
+    assert_eq!(resnet.forward(&x, true).expect("train").dims(), &[2, 512, 3, 4]);
+    assert_eq!(resnet.forward(&x, false).expect("eval").dims(), &[2, 512, 3, 4]);
+    // torchvision's names, so that its weights could be loaded.
+    let names: Vec<String> = params.vars().into_iter().map(|(n, _)| n).collect();
+    for name in ["conv1.weight", "bn1.running_mean", "layer2.0.downsample.0.weight", "layer4.1.bn2.bias"] {
+        assert!(names.iter().any(|n| n == name), "{name} in {names:?}");
+    }
+}
+
+#[test]
+fn a_slow_tier_updates_only_on_its_period_and_feeds_the_fast_tier() {
+    let params = Parameters::seeded(2, DType::F64, &Device::Cpu);
+    let config = TieredRnnConfig {
+        tiers: vec![TierConfig { hidden: 4, period: 1, horizon: 50 }, TierConfig { hidden: 3, period: 3, horizon: 5 }],
+        z_dim: 2,
+    };
+    let tiered = TieredRnn::new(5, &config, params.var_builder()).expect("tiered");
+    let xs = Tensor::randn(0f64, 1.0, (1, 7, 5), &Device::Cpu).expect("xs");
+    let window = tiered.forward_seq(&xs).expect("window");
+    // Step by step from the zero state gives the window's outputs.
+    let mut state = tiered.zero_state(1).expect("zero");
+    for t in 0..7 {
+        let out = tiered.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("sq"), &mut state, false).expect("step");
+        assert!(max_abs_diff(&out, &window.narrow(1, t, 1).expect("t").squeeze(1).expect("sq")) < 1e-12);
+    }
+    // Changing the input at steps 1 and 2 changes nothing the slow tier sees until step 3, which
+    // reads step 3 only: outputs at 0 are equal, and the slow tier's influence shows through z.
+    let mut other = values(&xs);
+    for v in &mut other[5..15] {
+        *v += 1.0;
+    }
+    let ys = Tensor::from_vec(other, (1, 7, 5), &Device::Cpu).expect("ys");
+    let changed = tiered.forward_seq(&ys).expect("window");
+    let at = |w: &Tensor, t| w.narrow(1, t, 1).expect("t");
+    assert!(max_abs_diff(&at(&window, 0), &at(&changed, 0)) < 1e-12);
+    assert!(max_abs_diff(&at(&window, 1), &at(&changed, 1)) > 1e-6);
+    let vars = params.vars();
+    let x = Var::from_tensor(&xs).expect("var");
+    check_gradients(&vars, 4, || tiered.forward_seq(x.as_tensor()).expect("f").sqr().expect("s").sum_all().expect("sum"));
+}
+
+/// A tiny policy over a small RGB image, a scan and proprioception.
+fn tiny_policy(core: CoreConfig) -> PolicyConfig {
+    let inputs = vec![
+        ObservationInput { name: "rgb".into(), kind: InputKind::Image { height: 8, width: 10, channels: 3 } },
+        ObservationInput { name: "scan".into(), kind: InputKind::Scan { rays: 32, mean: vec![2.0; 32], std: vec![1.0; 32] } },
+        ObservationInput { name: "proprio".into(), kind: InputKind::LowDim { mean: vec![0.0; 3], std: vec![2.0; 3] } },
+    ];
+    PolicyConfig {
+        observations: ObservationEncoderConfig {
+            inputs,
+            trunk: ImageTrunk::Light,
+            keypoints: 2,
+            image_features: 4,
+            scan_features: 3,
+            crop: None,
+        },
+        core,
+        actor: vec![6],
+        gmm: GmmConfig { modes: 2, action_dim: 3, min_std: 0.01, low_noise_std: 1e-4 },
+    }
+}
+
+#[test]
+fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
+    let cores = [
+        CoreConfig::Mlp,
+        CoreConfig::Rnn { hidden: 4, layers: 2, horizon: 50 },
+        CoreConfig::TieredRnn(TieredRnnConfig {
+            tiers: vec![TierConfig { hidden: 4, period: 1, horizon: 50 }, TierConfig { hidden: 3, period: 2, horizon: 5 }],
+            z_dim: 2,
+        }),
+    ];
+    for core in cores {
+        let params = Parameters::seeded(5, DType::F64, &Device::Cpu);
+        let policy = Policy::new(&tiny_policy(core.clone()), params.var_builder()).expect("policy");
+        let (batch, steps) = (2, 3);
+        let n = batch * steps;
+        let inputs = vec![
+            Tensor::rand(0f64, 1.0, (n, 3, 8, 10), &Device::Cpu).expect("rgb"),
+            Tensor::randn(0f64, 1.0, (n, 32), &Device::Cpu).expect("scan"),
+            Tensor::randn(0f64, 1.0, (n, 3), &Device::Cpu).expect("proprio"),
+        ];
+        let actions = Tensor::rand(-0.9f64, 0.9, (batch, steps, 3), &Device::Cpu).expect("actions");
+        let vars = params.vars();
+        assert!(vars.len() > 10, "{core:?}: {} variables", vars.len());
+        check_gradients(&vars, 3, || policy.loss(&inputs, &actions, true).expect("loss"));
+    }
+}
