@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use momart_learning::data::{DataError, DatasetCache, SequenceSampler, build_cache, split_by_episode};
+use momart_learning::data::{CacheSelection, DataError, DatasetCache, SequenceSampler, build_cache, split_by_episode};
 use momart_sim::dataset::{KeyValues, action_array, observation_arrays};
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, exercise_action};
@@ -37,10 +37,11 @@ fn bytes_of(values: &KeyValues) -> Vec<u8> {
 fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
     let dir = tempfile::tempdir().expect("tmp");
     dataset(dir.path());
-    let e = build_cache(dir.path(), &dir.path().join("train.cache"), false, |_| {}).expect_err("no successes");
+    let e = build_cache(dir.path(), &dir.path().join("train.cache"), &CacheSelection::default(), |_| {})
+        .expect_err("no successes");
     assert!(matches!(e, DataError::Usage(_)) && e.to_string().contains("no successful episodes"), "{e}");
     let out = dir.path().join("train.cache");
-    let header = build_cache(dir.path(), &out, true, |_| {}).expect("cache");
+    let header = build_cache(dir.path(), &out, &CacheSelection { all: true, keys: None }, |_| {}).expect("cache");
     assert_eq!(header.total_steps, STEPS.iter().map(|&s| u64::from(s)).sum::<u64>());
     let names: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
     assert_eq!(&names[..3], ["actions", "rgb", "rgb_wrist"]);
@@ -86,7 +87,7 @@ fn splits_are_by_episode_and_batches_have_the_asked_shape() {
     let dir = tempfile::tempdir().expect("tmp");
     dataset(dir.path());
     let out = dir.path().join("train.cache");
-    build_cache(dir.path(), &out, true, |_| {}).expect("cache");
+    build_cache(dir.path(), &out, &CacheSelection { all: true, keys: None }, |_| {}).expect("cache");
     let cache = DatasetCache::open(&out).expect("open");
     let (train, valid) = split_by_episode(&cache, 3, 5);
     assert_eq!((train.len(), valid.len()), (2, 1));
@@ -116,7 +117,7 @@ fn damaged_or_foreign_caches_are_refused_with_a_reason() {
     let dir = tempfile::tempdir().expect("tmp");
     dataset(dir.path());
     let out = dir.path().join("train.cache");
-    build_cache(dir.path(), &out, true, |_| {}).expect("cache");
+    build_cache(dir.path(), &out, &CacheSelection { all: true, keys: None }, |_| {}).expect("cache");
     let bytes = std::fs::read(&out).expect("read");
     let cut = dir.path().join("cut.cache");
     std::fs::write(&cut, &bytes[..bytes.len() - 100]).expect("write");

@@ -46,11 +46,11 @@ fn check_gradients(vars: &[(String, Var)], per_var: usize, loss: impl Fn() -> Te
 #[test]
 fn the_convolution_matches_candles_where_candle_works_and_its_gradients_match_finite_differences() {
     let params = Parameters::seeded(3, DType::F64, &Device::Cpu);
-    for (i, (geometry, size)) in [(ConvGeometry::square(4, 2, 1), (10, 12)), (ConvGeometry::square(3, 1, 1), (7, 9))]
-        .into_iter()
-        .enumerate()
+    for (i, (geometry, size)) in
+        [(ConvGeometry::square(4, 2, 1), (10, 12)), (ConvGeometry::square(3, 1, 1), (7, 9))].into_iter().enumerate()
     {
-        let conv = Conv::new(3, 5, geometry, true, params.var_builder().pp(i.to_string())).expect("conv");
+        let relu = i == 1;
+        let conv = Conv::new(3, 5, geometry, true, relu, params.var_builder().pp(i.to_string())).expect("conv");
         let x = Tensor::randn(0f64, 1.0, (2, 3, size.0, size.1), &Device::Cpu).expect("x");
         let ours = conv.forward(&x).expect("forward");
         let vars = params.vars();
@@ -61,29 +61,36 @@ fn the_convolution_matches_candles_where_candle_works_and_its_gradients_match_fi
             .expect("candle conv")
             .broadcast_add(&bias.reshape((1, 5, 1, 1)).expect("bias"))
             .expect("add");
+        let theirs = if relu { theirs.relu().expect("relu") } else { theirs };
         assert_eq!(ours.dims(), theirs.dims());
         assert!(max_abs_diff(&ours, &theirs) < 1e-12);
     }
-    // 9x11 through a 3x3 stride-2 convolution: the case candle's own backward fails on (#1212).
-    let conv = Conv::new(2, 3, ConvGeometry::square(3, 2, 1), true, params.var_builder().pp("odd")).expect("conv");
+    // 9x11 through a 3x3 stride-2 convolution and a ReLU: the case candle's own backward fails on
+    // (#1212).
+    let conv =
+        Conv::new(2, 3, ConvGeometry::square(3, 2, 1), true, true, params.var_builder().pp("odd")).expect("conv");
     let x = Var::from_tensor(&Tensor::randn(0f64, 1.0, (2, 2, 9, 11), &Device::Cpu).expect("x")).expect("var");
     let mut vars: Vec<(String, Var)> = params.vars().into_iter().filter(|(n, _)| n.starts_with("odd")).collect();
     vars.push(("input".into(), x.clone()));
-    check_gradients(&vars, 12, || conv.forward(x.as_tensor()).expect("forward").sqr().expect("sqr").sum_all().expect("sum"));
+    check_gradients(&vars, 12, || {
+        conv.forward(x.as_tensor()).expect("forward").sqr().expect("sqr").sum_all().expect("sum")
+    });
     // A 1-D convolution (the scan encoder's) as a 1 x k kernel.
     let g = ConvGeometry { kernel: (1, 8), stride: (1, 4), padding: (0, 0) };
-    let conv1d = Conv::new(1, 4, g, true, params.var_builder().pp("scan")).expect("conv");
+    let conv1d = Conv::new(1, 4, g, true, false, params.var_builder().pp("scan")).expect("conv");
     let scan = Var::from_tensor(&Tensor::randn(0f64, 1.0, (2, 1, 1, 40), &Device::Cpu).expect("x")).expect("var");
     assert_eq!(conv1d.forward(scan.as_tensor()).expect("forward").dims(), &[2, 4, 1, 9]);
     let vars = vec![("scan".to_owned(), scan.clone())];
-    check_gradients(&vars, 10, || conv1d.forward(scan.as_tensor()).expect("f").sqr().expect("s").sum_all().expect("sum"));
+    check_gradients(&vars, 10, || {
+        conv1d.forward(scan.as_tensor()).expect("f").sqr().expect("s").sum_all().expect("sum")
+    });
 }
 
 #[test]
 fn the_same_seed_gives_the_same_weights_and_a_saved_file_loads_back_exactly() {
     let build = |seed| {
         let params = Parameters::seeded(seed, DType::F32, &Device::Cpu);
-        Conv::new(3, 8, ConvGeometry::square(4, 2, 1), true, params.var_builder()).expect("conv");
+        Conv::new(3, 8, ConvGeometry::square(4, 2, 1), true, false, params.var_builder()).expect("conv");
         params
     };
     let (a, b, c) = (build(7), build(7), build(8));
@@ -97,7 +104,7 @@ fn the_same_seed_gives_the_same_weights_and_a_saved_file_loads_back_exactly() {
     assert_eq!(weights(&a), weights(&c));
     // A file of another model is refused with the reason.
     let other = Parameters::seeded(1, DType::F32, &Device::Cpu);
-    Conv::new(3, 4, ConvGeometry::square(4, 2, 1), true, other.var_builder()).expect("conv");
+    Conv::new(3, 4, ConvGeometry::square(4, 2, 1), true, false, other.var_builder()).expect("conv");
     let err = other.load(&path).expect_err("shape mismatch").to_string();
     assert!(err.contains("the model needs"), "{err}");
 }
@@ -129,7 +136,8 @@ fn a_slow_tier_updates_only_on_its_period_and_feeds_the_fast_tier() {
     // Step by step from the zero state gives the window's outputs.
     let mut state = tiered.zero_state(1).expect("zero");
     for t in 0..7 {
-        let out = tiered.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("sq"), &mut state, false).expect("step");
+        let out =
+            tiered.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("sq"), &mut state, false).expect("step");
         assert!(max_abs_diff(&out, &window.narrow(1, t, 1).expect("t").squeeze(1).expect("sq")) < 1e-12);
     }
     // Changing the input at steps 1 and 2 changes nothing the slow tier sees until step 3, which
@@ -145,14 +153,19 @@ fn a_slow_tier_updates_only_on_its_period_and_feeds_the_fast_tier() {
     assert!(max_abs_diff(&at(&window, 1), &at(&changed, 1)) > 1e-6);
     let vars = params.vars();
     let x = Var::from_tensor(&xs).expect("var");
-    check_gradients(&vars, 4, || tiered.forward_seq(x.as_tensor()).expect("f").sqr().expect("s").sum_all().expect("sum"));
+    check_gradients(&vars, 4, || {
+        tiered.forward_seq(x.as_tensor()).expect("f").sqr().expect("s").sum_all().expect("sum")
+    });
 }
 
 /// A tiny policy over a small RGB image, a scan and proprioception.
 fn tiny_policy(core: CoreConfig) -> PolicyConfig {
     let inputs = vec![
         ObservationInput { name: "rgb".into(), kind: InputKind::Image { height: 8, width: 10, channels: 3 } },
-        ObservationInput { name: "scan".into(), kind: InputKind::Scan { rays: 32, mean: vec![2.0; 32], std: vec![1.0; 32] } },
+        ObservationInput {
+            name: "scan".into(),
+            kind: InputKind::Scan { rays: 32, mean: vec![2.0; 32], std: vec![1.0; 32] },
+        },
         ObservationInput { name: "proprio".into(), kind: InputKind::LowDim { mean: vec![0.0; 3], std: vec![2.0; 3] } },
     ];
     PolicyConfig {
@@ -176,7 +189,10 @@ fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
         CoreConfig::Mlp,
         CoreConfig::Rnn { hidden: 4, layers: 2, horizon: 50 },
         CoreConfig::TieredRnn(TieredRnnConfig {
-            tiers: vec![TierConfig { hidden: 4, period: 1, horizon: 50 }, TierConfig { hidden: 3, period: 2, horizon: 5 }],
+            tiers: vec![
+                TierConfig { hidden: 4, period: 1, horizon: 50 },
+                TierConfig { hidden: 3, period: 2, horizon: 5 },
+            ],
             z_dim: 2,
         }),
     ];

@@ -110,10 +110,32 @@ fn key_type(key: &KeyArray) -> KeyType {
     }
 }
 
-/// Decodes the episodes of the dataset folder `dir` (the successful ones, unless `all`) into the
-/// cache file `out`, written under a temporary name and renamed when complete. `progress` is told
-/// each episode's file name as it is cached.
-pub fn build_cache(dir: &Path, out: &Path, all: bool, mut progress: impl FnMut(&str)) -> DataResult<CacheHeader> {
+/// Which episodes and keys a cache holds.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct CacheSelection {
+    /// Every episode, not only the successful ones.
+    pub all: bool,
+    /// The observation keys to keep (`actions` is always kept); `None`: every key. A policy
+    /// that reads two RGB cameras needs a third of the bytes of every key.
+    pub keys: Option<Vec<String>>,
+}
+
+impl CacheSelection {
+    fn keep(&self, name: &str) -> bool {
+        name == "actions" || self.keys.as_ref().is_none_or(|keys| keys.iter().any(|k| k == name))
+    }
+}
+
+/// Decodes the episodes of the dataset folder `dir` (as `selection` says) into the cache file
+/// `out`, written under a temporary name and renamed when complete. `progress` is told each
+/// episode's file name as it is cached.
+pub fn build_cache(
+    dir: &Path,
+    out: &Path,
+    selection: &CacheSelection,
+    mut progress: impl FnMut(&str),
+) -> DataResult<CacheHeader> {
+    let all = selection.all;
     let index = build_index(dir)?;
     let entries: Vec<_> = index.episodes.iter().filter(|e| all || e.success).collect();
     let Some(first_entry) = entries.first() else {
@@ -151,6 +173,11 @@ pub fn build_cache(dir: &Path, out: &Path, all: bool, mut progress: impl FnMut(&
     let first = read_episode(&dir.join(&first_entry.file))?;
     let mut arrays = vec![action_array(&first, 0..1)];
     arrays.extend(observation_arrays(&first, 0..1));
+    if let Some(missing) = selection.keys.iter().flatten().find(|k| !arrays.iter().any(|a| a.name == k.as_str())) {
+        let have: Vec<&str> = arrays.iter().map(|a| a.name).collect();
+        return Err(DataError::Usage(format!("the episodes have no key `{missing}` (they have {have:?})")));
+    }
+    arrays.retain(|a| selection.keep(a.name));
     let mut keys = Vec::new();
     let mut offset = 0u64;
     for a in &arrays {
@@ -208,6 +235,7 @@ pub fn build_cache(dir: &Path, out: &Path, all: bool, mut progress: impl FnMut(&
         let steps = episode.steps as usize;
         let mut arrays = vec![action_array(&data, 0..steps)];
         arrays.extend(observation_arrays(&data, 0..steps));
+        arrays.retain(|a| selection.keep(a.name));
         let names: Vec<&str> = arrays.iter().map(|a| a.name).collect();
         let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
         if names != expected {

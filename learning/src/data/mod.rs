@@ -4,7 +4,7 @@
 mod cache;
 mod sequences;
 
-pub use cache::{CACHE_VERSION, CacheHeader, CachedEpisode, CachedKey, DatasetCache, build_cache};
+pub use cache::{CACHE_VERSION, CacheHeader, CacheSelection, CachedEpisode, CachedKey, DatasetCache, build_cache};
 pub use sequences::{Batch, SequenceSampler, split_by_episode};
 
 use std::path::PathBuf;

@@ -88,6 +88,15 @@ impl SequenceSampler {
         Ok(sampler)
     }
 
+    /// Starts the draw again from a fresh order seeded by `seed`, whatever was drawn before: a
+    /// training epoch seeded from (run seed, epoch) is the same epoch in a resumed run.
+    pub fn reseed(&mut self, seed: u64) {
+        self.windows.sort_unstable();
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.windows.shuffle(&mut self.rng);
+        self.next = 0;
+    }
+
     /// Windows per epoch.
     pub fn len(&self) -> usize {
         self.windows.len()

@@ -1,16 +1,20 @@
-//! Convolution as im2col + matrix product, with the exact adjoint (col2im) as its backward.
+//! Convolution on the CPU as im2col + matrix product, one image at a time, with its backward.
 //!
 //! Why not candle's `conv2d`: on the CPU its backward is a transposed convolution that took 2.6 s
 //! of a 3.1 s training step of the light image encoder (issue 7), and it fails with a shape
 //! mismatch whenever `(size + 2 padding - kernel)` is not a multiple of the stride (candle issue
-//! #1212). Here a convolution is `weight [out, in*kh*kw] x im2col(x) [n, in*kh*kw, oh*ow]`: the
-//! product and its gradients are candle's own (gemm, threaded), and the only custom kernels are
-//! im2col and col2im, each the other's gradient, so every size works. On other devices the layer
-//! uses candle's `conv2d` (cuDNN on CUDA).
+//! #1212). And not im2col over the whole batch as candle tensors: its columns are ~200 MB per
+//! layer at batch 8 x 10, and allocating, zeroing and summing such buffers (candle's backprop
+//! adds every gradient into a fresh zero tensor) spent more time in page faults than in
+//! arithmetic. Here each image's columns live in a per-thread buffer of about a megabyte, and the
+//! products are nalgebra's strided gemm (matrixmultiply): forward `out = W x cols`, backward
+//! `dW += dout x cols^T` and `dx = col2im(W^T x dout)`. Every size works. On other devices the
+//! layer uses candle's `conv2d` (cuDNN on CUDA).
 
 use candle_core::backend::BackendStorage as _;
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Storage, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
+use nalgebra::{DMatrixView, DMatrixViewMut};
 use rayon::prelude::*;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
@@ -40,27 +44,31 @@ impl ConvGeometry {
     }
 }
 
-/// `[n, c, h, w]` → columns `[n, c*kh*kw, oh*ow]`.
-struct Im2Col {
-    geometry: ConvGeometry,
-}
-
-/// The adjoint of [`Im2Col`]: columns `[n, c*kh*kw, oh*ow]` → `[n, c, h, w]`, overlapping
-/// patches summed.
-struct Col2Im {
-    geometry: ConvGeometry,
+/// The sizes of one call.
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    channels: usize,
     input: (usize, usize),
+    output: (usize, usize),
+    out_channels: usize,
 }
 
-/// For one input channel plane and one kernel offset: the (column index, input index) pairs of
-/// the output positions that read inside the image.
-fn for_each_tap(
-    g: &ConvGeometry,
-    (h, w): (usize, usize),
-    (oh, ow): (usize, usize),
-    (ki, kj): (usize, usize),
-    mut f: impl FnMut(usize, usize),
-) {
+impl Dims {
+    fn rows(&self, g: &ConvGeometry) -> usize {
+        self.channels * g.kernel.0 * g.kernel.1
+    }
+    fn plane(&self) -> usize {
+        self.output.0 * self.output.1
+    }
+    fn image(&self) -> usize {
+        self.channels * self.input.0 * self.input.1
+    }
+}
+
+/// For one kernel offset: the (column index, input index) pairs of the output positions that
+/// read inside the image.
+fn for_each_tap(g: &ConvGeometry, d: &Dims, (ki, kj): (usize, usize), mut f: impl FnMut(usize, usize)) {
+    let ((h, w), (oh, ow)) = (d.input, d.output);
     for y in 0..oh {
         let Some(iy) = (y * g.stride.0 + ki).checked_sub(g.padding.0).filter(|&iy| iy < h) else { continue };
         for x in 0..ow {
@@ -70,112 +78,274 @@ fn for_each_tap(
     }
 }
 
-fn im2col<T: WithDType>(src: &[T], (n, c, h, w): (usize, usize, usize, usize), g: &ConvGeometry) -> Vec<T> {
-    let Some((oh, ow)) = g.output((h, w)) else { return Vec::new() };
+/// One image `[c, h, w]` → its columns `[c*kh*kw, oh*ow]`, or their transpose `[oh*ow,
+/// c*kh*kw]` (every entry written).
+fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims, transposed: bool) {
     let (kh, kw) = g.kernel;
-    let plane = oh * ow;
-    let mut cols = vec![T::zero(); n * c * kh * kw * plane];
-    // One chunk per (image, channel): its kh*kw rows of columns.
-    cols.par_chunks_mut(kh * kw * plane).enumerate().for_each(|(nc, rows)| {
-        let image = &src[nc * h * w..(nc + 1) * h * w];
+    let (plane, rows) = (d.plane(), d.rows(g));
+    let (h, w) = d.input;
+    cols.fill(T::zero());
+    for c in 0..d.channels {
+        let channel = &image[c * h * w..(c + 1) * h * w];
         for ki in 0..kh {
             for kj in 0..kw {
-                let row = &mut rows[(ki * kw + kj) * plane..(ki * kw + kj + 1) * plane];
-                for_each_tap(g, (h, w), (oh, ow), (ki, kj), |o, i| row[o] = image[i]);
+                let r = (c * kh + ki) * kw + kj;
+                if transposed {
+                    for_each_tap(g, d, (ki, kj), |o, i| cols[o * rows + r] = channel[i]);
+                } else {
+                    let row = &mut cols[r * plane..(r + 1) * plane];
+                    for_each_tap(g, d, (ki, kj), |o, i| row[o] = channel[i]);
+                }
             }
         }
-    });
-    cols
+    }
 }
 
-fn col2im<T: WithDType>(cols: &[T], (n, c): (usize, usize), (h, w): (usize, usize), g: &ConvGeometry) -> Vec<T> {
-    let Some((oh, ow)) = g.output((h, w)) else { return vec![T::zero(); n * c * h * w] };
+/// The adjoint of [`im2col`]: columns `[c*kh*kw, oh*ow]` added back into one image's gradient
+/// `[c, h, w]`.
+fn col2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims) {
     let (kh, kw) = g.kernel;
-    let plane = oh * ow;
-    let mut out = vec![T::zero(); n * c * h * w];
-    out.par_chunks_mut(h * w).enumerate().for_each(|(nc, image)| {
-        let rows = &cols[nc * kh * kw * plane..(nc + 1) * kh * kw * plane];
+    let plane = d.plane();
+    let (h, w) = d.input;
+    for c in 0..d.channels {
+        let channel = &mut image[c * h * w..(c + 1) * h * w];
         for ki in 0..kh {
             for kj in 0..kw {
-                let row = &rows[(ki * kw + kj) * plane..(ki * kw + kj + 1) * plane];
-                for_each_tap(g, (h, w), (oh, ow), (ki, kj), |o, i| image[i] += row[o]);
+                let r = (c * kh + ki) * kw + kj;
+                let row = &cols[r * plane..(r + 1) * plane];
+                for_each_tap(g, d, (ki, kj), |o, i| channel[i] += row[o]);
             }
         }
-    });
+    }
+}
+
+// The products use nalgebra's column-major views with their standard strides: a row-major
+// `[r, c]` buffer is read as its transpose, a column-major `c x r` matrix. (Its small-matrix
+// path mishandles custom strides.)
+
+fn view<T: nalgebra::Scalar>(data: &[T], rows: usize, cols: usize) -> DMatrixView<'_, T> {
+    DMatrixView::from_slice(data, rows, cols)
+}
+
+fn view_mut<T: nalgebra::Scalar>(data: &mut [T], rows: usize, cols: usize) -> DMatrixViewMut<'_, T> {
+    DMatrixViewMut::from_slice(data, rows, cols)
+}
+
+/// Images per rayon task: one task per thread, so that each allocates its scratch buffers once.
+fn per_thread(images: usize) -> usize {
+    images.div_ceil(rayon::current_num_threads()).max(1)
+}
+
+/// `out[i] = weight x im2col(x[i]) + bias` for every image (as `out^T = cols^T x weight^T`),
+/// then the ReLU if asked for.
+fn forward<T: WithDType + nalgebra::RealField>(
+    x: &[T],
+    weight: &[T],
+    bias: &[T],
+    relu: bool,
+    g: &ConvGeometry,
+    d: &Dims,
+) -> Vec<T> {
+    let (rows, plane, o) = (d.rows(g), d.plane(), d.out_channels);
+    let w_t = view(weight, rows, o);
+    let mut out = vec![T::zero(); x.len() / d.image() * o * plane];
+    out.par_chunks_mut(o * plane)
+        .zip(x.par_chunks(d.image()))
+        .with_min_len(per_thread(x.len() / d.image()))
+        .for_each_init(
+            || vec![T::zero(); rows * plane],
+            |cols, (out, image)| {
+                im2col(image, cols, g, d, false);
+                view_mut(out, plane, o).gemm(T::one(), &view(cols, plane, rows), &w_t, T::zero());
+                for (channel, &b) in out.chunks_exact_mut(plane).zip(bias) {
+                    for v in channel {
+                        *v += b;
+                        if relu && *v < T::zero() {
+                            *v = T::zero();
+                        }
+                    }
+                }
+            },
+        );
     out
+}
+
+/// The gradients of `x` and `weight` given the output's, `grad`: `dW^T += cols x dout^T` and
+/// `dcols^T = dout^T x W`.
+fn backward<T: WithDType + nalgebra::RealField>(
+    x: &[T],
+    weight: &[T],
+    grad: &[T],
+    g: &ConvGeometry,
+    d: &Dims,
+) -> (Vec<T>, Vec<T>) {
+    let (rows, plane, o) = (d.rows(g), d.plane(), d.out_channels);
+    // The weight transposed (`[rows, o]` row-major), read as the column-major `o x rows` W.
+    let mut weight_t = vec![T::zero(); weight.len()];
+    for (i, &v) in weight.iter().enumerate() {
+        weight_t[(i % rows) * o + i / rows] = v;
+    }
+    let w = view(&weight_t, o, rows);
+    let mut dx = vec![T::zero(); x.len()];
+    let dw = dx
+        .par_chunks_mut(d.image())
+        .zip(x.par_chunks(d.image()))
+        .zip(grad.par_chunks(o * plane))
+        .with_min_len(per_thread(x.len() / d.image()))
+        .fold(
+            || (vec![T::zero(); o * rows], vec![T::zero(); rows * plane], vec![T::zero(); rows * plane]),
+            |(mut dw, mut cols_t, mut dcols), ((dx, image), grad)| {
+                im2col(image, &mut cols_t, g, d, true);
+                let grad_t = view(grad, plane, o);
+                view_mut(&mut dw, rows, o).gemm(T::one(), &view(&cols_t, rows, plane), &grad_t, T::one());
+                view_mut(&mut dcols, plane, rows).gemm(T::one(), &grad_t, &w, T::zero());
+                col2im(&dcols, dx, g, d);
+                (dw, cols_t, dcols)
+            },
+        )
+        .map(|(dw, _, _)| dw)
+        .reduce(
+            || vec![T::zero(); o * rows],
+            |mut a, b| {
+                a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+                a
+            },
+        );
+    (dx, dw)
+}
+
+/// `conv(x [n, c, h, w], weight [o, c*kh*kw]) + bias [o]` → `[n, o, oh, ow]`, optionally
+/// through a ReLU: one graph node per layer, so that candle's backprop (which adds every gradient
+/// into a fresh zero tensor) touches each large activation once.
+struct Conv2dOp {
+    geometry: ConvGeometry,
+    relu: bool,
+}
+
+impl Conv2dOp {
+    fn dims(&self, x: &Shape, weight: &Shape) -> Result<Dims> {
+        let (_, channels, h, w) = x.dims4()?;
+        let (out_channels, rows) = weight.dims2()?;
+        let g = self.geometry;
+        if rows != channels * g.kernel.0 * g.kernel.1 {
+            candle_core::bail!("a {rows}-row weight for {channels} channels and a {:?} kernel", g.kernel)
+        }
+        let Some(output) = g.output((h, w)) else {
+            candle_core::bail!("a {:?} kernel does not fit a {h}x{w} input", g.kernel)
+        };
+        Ok(Dims { channels, input: (h, w), output, out_channels })
+    }
 }
 
 /// The storage's values when contiguous (the layer makes its inputs so).
 fn contiguous<'a, T: WithDType>(values: &'a [T], layout: &Layout) -> Result<&'a [T]> {
     match layout.contiguous_offsets() {
         Some((start, end)) => Ok(&values[start..end]),
-        None => candle_core::bail!("im2col/col2im need a contiguous input"),
+        None => candle_core::bail!("the convolution needs contiguous inputs"),
     }
 }
 
-impl CustomOp1 for Im2Col {
+/// A contiguous CPU tensor's values.
+fn cpu_values<T: WithDType>(t: &Tensor, f: impl FnOnce(&[T]) -> Result<Tensor>) -> Result<Tensor> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*storage else { candle_core::bail!("the im2col convolution runs on the CPU") };
+    f(contiguous(cpu.as_slice::<T>()?, layout)?)
+}
+
+impl CustomOp3 for Conv2dOp {
     fn name(&self) -> &'static str {
-        "im2col"
+        "im2col-conv2d"
     }
 
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (n, c, h, w) = layout.shape().dims4()?;
-        let Some((oh, ow)) = self.geometry.output((h, w)) else {
-            candle_core::bail!("a {:?} kernel does not fit a {h}x{w} input", self.geometry.kernel)
-        };
-        let (kh, kw) = self.geometry.kernel;
-        let shape = Shape::from((n, c * kh * kw, oh * ow));
-        let dims = (n, c, h, w);
-        let out = match storage {
-            CpuStorage::F32(v) => CpuStorage::F32(im2col(contiguous(v, layout)?, dims, &self.geometry)),
-            CpuStorage::F64(v) => CpuStorage::F64(im2col(contiguous(v, layout)?, dims, &self.geometry)),
-            other => candle_core::bail!("im2col supports f32 and f64, not {:?}", other.dtype()),
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let d = self.dims(l1.shape(), l2.shape())?;
+        let n = l1.shape().dims()[0];
+        let shape = Shape::from((n, d.out_channels, d.output.0, d.output.1));
+        let (g, relu) = (&self.geometry, self.relu);
+        let out = match (s1, s2, s3) {
+            (CpuStorage::F32(x), CpuStorage::F32(w), CpuStorage::F32(b)) => {
+                CpuStorage::F32(forward(contiguous(x, l1)?, contiguous(w, l2)?, contiguous(b, l3)?, relu, g, &d))
+            }
+            (CpuStorage::F64(x), CpuStorage::F64(w), CpuStorage::F64(b)) => {
+                CpuStorage::F64(forward(contiguous(x, l1)?, contiguous(w, l2)?, contiguous(b, l3)?, relu, g, &d))
+            }
+            _ => candle_core::bail!("the convolution supports f32 and f64, not {:?}", s1.dtype()),
         };
         Ok((out, shape))
     }
 
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        let (_, _, h, w) = arg.dims4()?;
-        let op = Col2Im { geometry: self.geometry, input: (h, w) };
-        Ok(Some(grad_res.contiguous()?.apply_op1(op)?))
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _bias: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d = self.dims(x.shape(), weight.shape())?;
+        let grad = if self.relu { (grad * res.gt(0.0)?.to_dtype(grad.dtype())?)? } else { grad.clone() };
+        let db = grad.sum((0, 2, 3))?;
+        let (dx, dw) = match x.dtype() {
+            DType::F32 => grads::<f32>(x, weight, &grad, &self.geometry, &d)?,
+            DType::F64 => grads::<f64>(x, weight, &grad, &self.geometry, &d)?,
+            other => candle_core::bail!("the convolution supports f32 and f64, not {other:?}"),
+        };
+        Ok((Some(dx), Some(dw), Some(db)))
     }
 }
 
-impl CustomOp1 for Col2Im {
-    fn name(&self) -> &'static str {
-        "col2im"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (n, rows, _) = layout.shape().dims3()?;
-        let (kh, kw) = self.geometry.kernel;
-        let c = rows / (kh * kw);
-        let (h, w) = self.input;
-        let out = match storage {
-            CpuStorage::F32(v) => CpuStorage::F32(col2im(contiguous(v, layout)?, (n, c), (h, w), &self.geometry)),
-            CpuStorage::F64(v) => CpuStorage::F64(col2im(contiguous(v, layout)?, (n, c), (h, w), &self.geometry)),
-            other => candle_core::bail!("col2im supports f32 and f64, not {:?}", other.dtype()),
-        };
-        Ok((out, Shape::from((n, c, h, w))))
-    }
-
-    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad_res.contiguous()?.apply_op1(Im2Col { geometry: self.geometry })?))
-    }
+/// The gradients of `x` and `weight`, on the CPU.
+fn grads<T: WithDType + nalgebra::RealField>(
+    x: &Tensor,
+    weight: &Tensor,
+    grad: &Tensor,
+    g: &ConvGeometry,
+    d: &Dims,
+) -> Result<(Tensor, Tensor)> {
+    let mut dw_out = None;
+    let dx = cpu_values::<T>(x, |xv| {
+        cpu_values::<T>(weight, |wv| {
+            cpu_values::<T>(grad, |gv| {
+                let (dx, dw) = backward(xv, wv, gv, g, d);
+                dw_out = Some(Tensor::from_vec(dw, weight.shape(), weight.device())?);
+                Tensor::from_vec(dx, x.shape(), x.device())
+            })
+        })
+    })?;
+    let Some(dw) = dw_out else { candle_core::bail!("no weight gradient") };
+    Ok((dx, dw))
 }
 
 /// A 2-D convolution layer with PyTorch's weight layout and names (`weight` `[out, in, kh, kw]`,
-/// `bias` `[out]`) and candle_nn's initialisation.
+/// `bias` `[out]`) and candle_nn's initialisation, optionally followed by a ReLU.
 #[derive(Clone, Debug)]
 pub struct Conv {
     weight: Tensor,
     bias: Option<Tensor>,
     geometry: ConvGeometry,
+    relu: bool,
 }
 
 impl Conv {
-    /// `input` → `output` channels, with a bias unless `bias` is false (before a batch norm).
-    pub fn new(input: usize, output: usize, geometry: ConvGeometry, bias: bool, vb: VarBuilder<'_>) -> Result<Self> {
+    /// `input` → `output` channels, with a bias unless `bias` is false (before a batch norm), and
+    /// a ReLU after it when `relu`.
+    pub fn new(
+        input: usize,
+        output: usize,
+        geometry: ConvGeometry,
+        bias: bool,
+        relu: bool,
+        vb: VarBuilder<'_>,
+    ) -> Result<Self> {
         let (kh, kw) = geometry.kernel;
         let weight = vb.get_with_hints((output, input, kh, kw), "weight", candle_nn::init::DEFAULT_KAIMING_NORMAL)?;
         let bias = if bias {
@@ -184,7 +354,7 @@ impl Conv {
         } else {
             None
         };
-        Ok(Self { weight, bias, geometry })
+        Ok(Self { weight, bias, geometry, relu })
     }
 
     /// Its geometry.
@@ -194,25 +364,23 @@ impl Conv {
 
     /// `[n, in, h, w]` → `[n, out, oh, ow]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (n, _, h, w) = x.dims4()?;
         let g = self.geometry;
-        let out = if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
-            let Some((oh, ow)) = g.output((h, w)) else {
-                candle_core::bail!("a {:?} kernel does not fit a {h}x{w} input", g.kernel)
-            };
-            let cols = x.contiguous()?.apply_op1(Im2Col { geometry: g })?;
+        if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
             let (o, c, kh, kw) = self.weight.dims4()?;
             let weight = self.weight.reshape((o, c * kh * kw))?;
-            weight.broadcast_left(n)?.matmul(&cols)?.reshape((n, o, oh, ow))?
-        } else {
-            if g.kernel.0 != g.kernel.1 || g.stride.0 != g.stride.1 || g.padding.0 != g.padding.1 {
-                candle_core::bail!("off the CPU only square convolutions are supported, got {g:?}")
-            }
-            x.conv2d(&self.weight, g.padding.0, g.stride.0, 1, 1)?
-        };
-        match &self.bias {
-            Some(b) => out.broadcast_add(&b.reshape((1, (), 1, 1))?),
-            None => Ok(out),
+            let bias = match &self.bias {
+                Some(b) => b.clone(),
+                None => Tensor::zeros(o, x.dtype(), x.device())?,
+            };
+            return x.contiguous()?.apply_op3(&weight, &bias, Conv2dOp { geometry: g, relu: self.relu });
         }
+        if g.kernel.0 != g.kernel.1 || g.stride.0 != g.stride.1 || g.padding.0 != g.padding.1 {
+            candle_core::bail!("off the CPU only square convolutions are supported, got {g:?}")
+        }
+        let mut out = x.conv2d(&self.weight, g.padding.0, g.stride.0, 1, 1)?;
+        if let Some(b) = &self.bias {
+            out = out.broadcast_add(&b.reshape((1, (), 1, 1))?)?;
+        }
+        if self.relu { out.relu() } else { Ok(out) }
     }
 }

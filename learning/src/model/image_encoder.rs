@@ -55,7 +55,14 @@ impl ImageEncoder {
                 let mut convs = Vec::new();
                 let mut channels = config.channels;
                 for (i, &out) in LIGHT_CHANNELS.iter().enumerate() {
-                    convs.push(Conv::new(channels, out, ConvGeometry::square(4, 2, 1), true, vb.pp(format!("trunk{i}")))?);
+                    convs.push(Conv::new(
+                        channels,
+                        out,
+                        ConvGeometry::square(4, 2, 1),
+                        true,
+                        true,
+                        vb.pp(format!("trunk{i}")),
+                    )?);
                     channels = out;
                 }
                 (Trunk::Light(convs), channels)
@@ -64,7 +71,8 @@ impl ImageEncoder {
                 (Trunk::Resnet18(Box::new(ResNet18::new(config.channels, vb.pp("resnet18"))?)), RESNET18_CHANNELS)
             }
         };
-        let keypoints = Conv::new(channels, config.keypoints, ConvGeometry::square(1, 1, 0), true, vb.pp("keypoints"))?;
+        let keypoints =
+            Conv::new(channels, config.keypoints, ConvGeometry::square(1, 1, 0), true, false, vb.pp("keypoints"))?;
         let out = linear(2 * config.keypoints, config.features, vb.pp("out"))?;
         Ok(Self { trunk, keypoints, out })
     }
@@ -76,7 +84,7 @@ impl ImageEncoder {
             Trunk::Light(convs) => {
                 let mut x = images.clone();
                 for conv in convs {
-                    x = conv.forward(&x)?.relu()?;
+                    x = conv.forward(&x)?;
                 }
                 x
             }

@@ -71,11 +71,14 @@ impl Parameters {
         let mut loaded = candle_core::safetensors::load(path, &self.device)?;
         let store = lock(&self.store);
         for (name, var) in &store.vars {
-            let Some(value) = loaded.remove(name) else {
-                candle_core::bail!("{}: no tensor {name}", path.display())
-            };
+            let Some(value) = loaded.remove(name) else { candle_core::bail!("{}: no tensor {name}", path.display()) };
             if value.shape() != var.shape() {
-                candle_core::bail!("{}: {name} is {:?}, the model needs {:?}", path.display(), value.shape(), var.shape())
+                candle_core::bail!(
+                    "{}: {name} is {:?}, the model needs {:?}",
+                    path.display(),
+                    value.shape(),
+                    var.shape()
+                )
             }
             var.set(&value.to_dtype(self.dtype)?)?;
         }

@@ -17,9 +17,16 @@ struct ConvNorm {
 }
 
 impl ConvNorm {
-    fn new(input: usize, output: usize, geometry: ConvGeometry, vb: VarBuilder<'_>, conv: &str, norm: &str) -> Result<Self> {
+    fn new(
+        input: usize,
+        output: usize,
+        geometry: ConvGeometry,
+        vb: VarBuilder<'_>,
+        conv: &str,
+        norm: &str,
+    ) -> Result<Self> {
         Ok(Self {
-            conv: Conv::new(input, output, geometry, false, vb.pp(conv))?,
+            conv: Conv::new(input, output, geometry, false, false, vb.pp(conv))?,
             norm: batch_norm(output, 1e-5, vb.pp(norm))?,
         })
     }

@@ -26,7 +26,7 @@ impl ScanEncoder {
                 Some((_, l)) => l,
                 None => candle_core::bail!("a scan of {rays} rays is too short for the scan encoder"),
             };
-            convs.push(Conv::new(channels, out, g, true, vb.pp(format!("conv{i}")))?);
+            convs.push(Conv::new(channels, out, g, true, true, vb.pp(format!("conv{i}")))?);
             channels = out;
         }
         Ok(Self { convs, out: linear(channels * length, features, vb.pp("out"))? })
@@ -37,7 +37,7 @@ impl ScanEncoder {
         let (b, rays) = scans.dims2()?;
         let mut x = scans.reshape((b, 1, 1, rays))?;
         for conv in &self.convs {
-            x = conv.forward(&x)?.relu()?;
+            x = conv.forward(&x)?;
         }
         self.out.forward(&x.flatten_from(1)?)
     }

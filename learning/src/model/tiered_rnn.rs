@@ -134,8 +134,9 @@ impl TieredRnn {
     pub fn forward_seq(&self, features: &Tensor) -> Result<Tensor> {
         let (batch, steps, _) = features.dims3()?;
         let mut state = self.zero_state(batch)?;
-        let outputs =
-            (0..steps).map(|t| self.step(&features.narrow(1, t, 1)?.squeeze(1)?, &mut state, false)).collect::<Result<Vec<_>>>()?;
+        let outputs = (0..steps)
+            .map(|t| self.step(&features.narrow(1, t, 1)?.squeeze(1)?, &mut state, false))
+            .collect::<Result<Vec<_>>>()?;
         Tensor::stack(&outputs, 1)
     }
 }

@@ -5,7 +5,15 @@ use std::time::Instant;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use momart_learning::data::{DatasetCache, SequenceSampler, build_cache, split_by_episode};
+use momart_learning::data::{CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
+use momart_learning::train::{Preset, TrainConfig};
+
+mod commands;
+
+/// jemalloc keeps freed pages for reuse: with glibc, every large activation of every step was a
+/// fresh mapping, and page faults took a third of training time.
+#[global_allocator]
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
 #[derive(Parser)]
 #[command(name = "momart-learn", version, about = "Imitation learning from recorded momart episodes")]
@@ -26,6 +34,71 @@ enum Command {
         /// Cache failed episodes too (the paper trains on successes only)
         #[arg(long)]
         all: bool,
+        /// Observation keys to cache (comma-separated; actions always) [default: every key]
+        #[arg(long, value_delimiter = ',')]
+        keys: Vec<String>,
+    },
+    /// Train a policy: `--config FILE` (TOML: a preset and the fields it overrides)
+    Train {
+        /// The config file (see `momart-learn config`)
+        #[arg(long)]
+        config: PathBuf,
+        /// Continue the run in the config's `out` from its last checkpoint
+        #[arg(long)]
+        resume: bool,
+        /// Override the config's dataset folder
+        #[arg(long)]
+        dataset: Option<PathBuf>,
+        /// Override the config's output folder
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override the config's number of epochs
+        #[arg(long)]
+        epochs: Option<usize>,
+    },
+    /// Print a preset's config as TOML, to start a config file from
+    Config {
+        /// Which preset
+        #[arg(value_enum, default_value_t = Preset::Cpu)]
+        preset: Preset,
+    },
+    /// Roll a checkpoint's policy out in the simulator: success rate and mean episode length
+    Eval {
+        /// A checkpoint folder, or a run's folder (its best checkpoint)
+        checkpoint: PathBuf,
+        /// Task [default: the task the policy was trained on]
+        #[arg(long)]
+        task: Option<String>,
+        /// Kitchen layout: standard or shifted
+        #[arg(long, default_value = "standard")]
+        layout: String,
+        /// Rollouts, one per seed from --seed
+        #[arg(long, default_value_t = 30)]
+        episodes: usize,
+        /// The first rollout's episode seed
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Seed of the policy's action sampling
+        #[arg(long, default_value_t = 0)]
+        sample_seed: u64,
+        /// Step limit per rollout [default: the task's horizon]
+        #[arg(long, default_value_t = 0)]
+        horizon: u32,
+        /// Rollouts at once [default: one per core]
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Record the rollouts as episodes in this folder
+        #[arg(long)]
+        record: Option<PathBuf>,
+    },
+    /// Measure training speed: the loader alone and the full step, for a config
+    BenchTrain {
+        /// The config file
+        #[arg(long)]
+        config: PathBuf,
+        /// Gradient steps to time (after 2 warm-up steps)
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
     },
     /// Measure the loader alone: batches of windows per second from a cache
     BenchLoader {
@@ -48,11 +121,33 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Cache { dir, out, all } => {
+        Command::Train { config, resume, dataset, out, epochs } => {
+            let mut config = TrainConfig::load(&config)?;
+            if let Some(d) = dataset {
+                config.dataset = d;
+            }
+            if let Some(o) = out {
+                config.out = o;
+            }
+            if let Some(e) = epochs {
+                config.optim.epochs = e;
+            }
+            commands::train(&config, resume)?;
+        }
+        Command::Config { preset } => print!("{}", TrainConfig::preset(preset).to_toml()?),
+        Command::Eval { checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record } => {
+            let layout: momart_sim::Layout = layout.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+            commands::eval(&checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record)?;
+        }
+        Command::BenchTrain { config, steps } => commands::bench_train(&TrainConfig::load(&config)?, steps)?,
+        Command::Cache { dir, out, all, keys } => {
             let out = out.unwrap_or_else(|| dir.join("train.cache"));
             let bar = indicatif::ProgressBar::new_spinner();
             let start = Instant::now();
-            let header = build_cache(&dir, &out, all, |file| bar.set_message(format!("caching {file}")))
+            let header =
+                build_cache(&dir, &out, &CacheSelection { all, keys: (!keys.is_empty()).then_some(keys) }, |file| {
+                    bar.set_message(format!("caching {file}"))
+                })
                 .with_context(|| format!("cannot cache {}", dir.display()))?;
             bar.finish_and_clear();
             let bytes = std::fs::metadata(&out)?.len();

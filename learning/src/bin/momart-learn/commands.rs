@@ -1,0 +1,163 @@
+//! The subcommands that train and evaluate.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device};
+use momart_learning::data::{SequenceSampler, split_by_episode};
+use momart_learning::eval::{RolloutSettings, default_jobs, evaluate};
+use momart_learning::model::{Crop, Parameters, Policy};
+use momart_learning::train::{
+    EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prepare_cache,
+    train as run_training,
+};
+use momart_sim::Layout;
+use rand::SeedableRng as _;
+
+fn print_epoch(m: &EpochMetrics) {
+    let mut line = format!("epoch {:>4}: train loss {:>8.4}", m.epoch, m.train_loss);
+    if let Some(v) = m.valid_loss {
+        line += &format!(", valid loss {v:>8.4}");
+    }
+    line += &format!(", {:.0} samples/s (load {:.1} s, step {:.1} s)", m.samples_per_s, m.load_s, m.step_s);
+    if let (Some(s), Some(len), Some(ms)) = (m.success_rate, m.mean_steps, m.policy_ms) {
+        line += &format!(", success {:.0}% in {len:.0} steps, policy {ms:.2} ms/step", 100.0 * s);
+    }
+    println!("{line}");
+}
+
+pub fn train(config: &TrainConfig, resume: bool) -> anyhow::Result<()> {
+    let bar = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let start = Instant::now();
+    let summary = run_training(
+        config,
+        resume,
+        TrainProgress { bar, on_epoch: &mut print_epoch, on_note: &mut |note| eprintln!("{note}") },
+    )?;
+    println!(
+        "{} epochs, {} weights, {:.1} min; metrics in {}, plots loss.png{}",
+        summary.metrics.len(),
+        summary.parameters,
+        start.elapsed().as_secs_f64() / 60.0,
+        config.out.join("metrics.jsonl").display(),
+        if summary.best_three_success().is_some() { " and success.png" } else { "" }
+    );
+    if let Some(best) = summary.best_three_success() {
+        println!("mean success of the three best evaluations: {:.1}%", 100.0 * best);
+    }
+    if let Some(best) = &summary.best {
+        println!("best checkpoint: {}", best.display());
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn eval(
+    checkpoint: &Path,
+    task: Option<String>,
+    layout: Layout,
+    episodes: usize,
+    seed: u64,
+    sample_seed: u64,
+    horizon: u32,
+    jobs: Option<usize>,
+    record: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let (policy, info) = open_checkpoint(checkpoint)?;
+    let settings = RolloutSettings {
+        task: task.unwrap_or_else(|| info.task.clone()),
+        layout,
+        horizon,
+        record,
+        policy_name: checkpoint.display().to_string(),
+    };
+    let jobs = jobs.unwrap_or_else(default_jobs);
+    let start = Instant::now();
+    let evaluation = evaluate(&policy, &settings, seed, episodes, sample_seed, jobs, &|r| {
+        println!(
+            "  seed {}: {} in {} steps, stages {:?}{}",
+            r.seed,
+            if r.success { "success" } else { "failure" },
+            r.steps,
+            r.stages,
+            r.episode.as_ref().map(|p| format!(", recorded {}", p.display())).unwrap_or_default()
+        );
+    })?;
+    println!(
+        "{} {} (epoch {}): success {:.1}% of {} rollouts, mean length {:.0} steps, policy {:.2} ms/step, {:.1} min on {jobs} threads",
+        settings.task,
+        layout,
+        info.epoch,
+        100.0 * evaluation.success_rate(),
+        evaluation.rollouts.len(),
+        evaluation.mean_steps(),
+        evaluation.policy_ms(),
+        start.elapsed().as_secs_f64() / 60.0
+    );
+    Ok(())
+}
+
+/// Times the loader alone, then whole training steps, for a config's model and data.
+pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
+    let cache = prepare_cache(config, &mut |note| eprintln!("{note}"))?;
+    let policy_config = policy_config(config, &cache)?;
+    let params = Parameters::seeded(config.seed, DType::F32, &Device::Cpu);
+    let policy = Policy::new(&policy_config, params.var_builder())?;
+    let mut adam = momart_learning::train::Adam::new(params.vars(), config.optim.lr)?;
+    let (train_episodes, _) = split_by_episode(&cache, config.data.valid_every, config.seed);
+    let mut keys = vec!["actions"];
+    keys.extend(config.data.observations.iter().map(String::as_str));
+    let mut sampler = SequenceSampler::new(&cache, &train_episodes, &keys, config.data.seq_len, config.seed)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
+    let samples = config.data.batch * config.data.seq_len;
+    let (mut load, mut forward, mut backward, mut update) = (0.0, 0.0, 0.0, 0.0);
+    for i in 0..steps + 2 {
+        let t0 = Instant::now();
+        let batch = sampler.next_batch(&cache, config.data.batch)?;
+        let (inputs, actions) = batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)?;
+        let t1 = Instant::now();
+        let loss = policy.loss(&inputs, &actions, true)?;
+        let t2 = Instant::now();
+        let grads = loss.backward()?;
+        let t3 = Instant::now();
+        adam.step(&grads)?;
+        let t4 = Instant::now();
+        if i >= 2 {
+            load += (t1 - t0).as_secs_f64();
+            forward += (t2 - t1).as_secs_f64();
+            backward += (t3 - t2).as_secs_f64();
+            update += (t4 - t3).as_secs_f64();
+        }
+    }
+    let n = steps as f64;
+    let step = forward + backward + update;
+    println!(
+        "{:?}, {} weights, batch {} x {} steps, {steps} steps:",
+        config.algorithm,
+        params.count(),
+        config.data.batch,
+        config.data.seq_len
+    );
+    println!("  loader alone: {:.1} ms/batch, {:.0} samples/s", 1e3 * load / n, n * samples as f64 / load);
+    println!(
+        "  training step: {:.1} ms (forward {:.1}, backward {:.1}, update {:.1}), {:.0} samples/s",
+        1e3 * step / n,
+        1e3 * forward / n,
+        1e3 * backward / n,
+        1e3 * update / n,
+        n * samples as f64 / step
+    );
+    println!("  both: {:.0} samples/s", n * samples as f64 / (load + step));
+    // Inference: one step of a rollout (batch 1), recurrent state carried.
+    let batch = sampler.next_batch(&cache, 1)?;
+    let (inputs, _) = batch_tensors(&policy_config, &batch, Crop::Centre, &Device::Cpu)?;
+    let one: Vec<_> = inputs.iter().map(|t| t.narrow(0, 0, 1)).collect::<Result<_, _>>()?;
+    let mut state = policy.start()?;
+    let runs = 200;
+    let t = Instant::now();
+    for _ in 0..runs {
+        std::hint::black_box(policy.act(&one, &mut state, &mut rng)?);
+    }
+    println!("  inference: {:.2} ms per 20 Hz step (network only)", 1e3 * t.elapsed().as_secs_f64() / runs as f64);
+    Ok(())
+}

@@ -1,0 +1,91 @@
+//! Checkpoints: a folder per saved epoch with the weights (`model.safetensors`), the optimiser's
+//! moments (`optimizer.safetensors`) and `checkpoint.json` (the policy's shape, with the
+//! normalisation it was trained with, the training config, the epoch and its figures). A
+//! checkpoint is written under a temporary name and renamed, so a crash never leaves half of
+//! one.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device};
+use serde::{Deserialize, Serialize};
+
+use super::adam::Adam;
+use crate::model::{Parameters, Policy, PolicyConfig};
+
+/// `checkpoint.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointInfo {
+    /// The epoch it ends.
+    pub epoch: usize,
+    /// Task of the training data.
+    pub task: String,
+    /// The network.
+    pub policy: PolicyConfig,
+    /// The training config, as TOML.
+    pub train_config: String,
+    /// Validation loss at this epoch, when there is a validation split.
+    pub valid_loss: Option<f64>,
+    /// Success rate of this epoch's evaluation, when one ran.
+    pub success_rate: Option<f64>,
+}
+
+/// The folder of the checkpoint of `epoch` under a run's `out`.
+pub fn epoch_dir(out: &Path, epoch: usize) -> PathBuf {
+    out.join("checkpoints").join(format!("epoch-{epoch:04}"))
+}
+
+/// The folder of the best checkpoint.
+pub fn best_dir(out: &Path) -> PathBuf {
+    out.join("checkpoints").join("best")
+}
+
+/// Writes a checkpoint folder at `dir`, replacing one that is there.
+pub fn save_checkpoint(dir: &Path, info: &CheckpointInfo, params: &Parameters, adam: &Adam) -> anyhow::Result<()> {
+    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint");
+    let partial = dir.with_file_name(format!("{name}.partial"));
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial)?;
+    }
+    std::fs::create_dir_all(&partial)?;
+    params.save(&partial.join("model.safetensors"))?;
+    adam.save(&partial.join("optimizer.safetensors"))?;
+    std::fs::write(partial.join("checkpoint.json"), serde_json::to_vec_pretty(info)?)?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir)?;
+    }
+    std::fs::rename(&partial, dir)?;
+    Ok(())
+}
+
+/// The checkpoint's description.
+pub fn read_checkpoint_info(dir: &Path) -> anyhow::Result<CheckpointInfo> {
+    let path = dir.join("checkpoint.json");
+    let text = std::fs::read(&path).map_err(|e| anyhow::anyhow!("{} is not a checkpoint: {e}", dir.display()))?;
+    serde_json::from_slice(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+/// A policy with a checkpoint's weights, for evaluation.
+pub fn load_policy(dir: &Path) -> anyhow::Result<(Policy, CheckpointInfo)> {
+    let info = read_checkpoint_info(dir)?;
+    let params = Parameters::seeded(0, DType::F32, &Device::Cpu);
+    let policy = Policy::new(&info.policy, params.var_builder())?;
+    params.load(&dir.join("model.safetensors"))?;
+    Ok((policy, info))
+}
+
+/// The saved epochs of a run, in order.
+pub fn saved_epochs(out: &Path) -> anyhow::Result<Vec<usize>> {
+    let dir = out.join("checkpoints");
+    if !dir.exists() {
+        return Ok(Vec::new());
+    }
+    let mut epochs = Vec::new();
+    for entry in std::fs::read_dir(&dir)? {
+        let name = entry?.file_name();
+        if let Some(epoch) = name.to_str().and_then(|n| n.strip_prefix("epoch-")).and_then(|n| n.parse().ok()) {
+            epochs.push(epoch);
+        }
+    }
+    epochs.sort_unstable();
+    Ok(epochs)
+}

@@ -1,0 +1,288 @@
+//! `momart-learn train --config FILE`: a TOML file naming a preset (`paper` or `cpu`) and
+//! overriding any of its fields. Unknown fields are refused, so a typo is an error, not a
+//! silently ignored setting.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::{CoreConfig, ImageTrunk, TierConfig, TieredRnnConfig};
+use momart_sim::Layout;
+
+/// Which policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// An MLP on the current step.
+    Bc,
+    /// A 2-layer LSTM.
+    BcRnn,
+    /// The paper's tiers.
+    BcTieredRnn,
+}
+
+/// A whole training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The preset the file starts from.
+    pub preset: Preset,
+    /// The dataset folder (its cache, `train.cache`, is built there when missing or stale).
+    pub dataset: PathBuf,
+    /// Where checkpoints, the metrics log and plots go.
+    pub out: PathBuf,
+    /// Which policy.
+    pub algorithm: Algorithm,
+    /// Seeds the weights, the split, the batches, the crops and the evaluation's sampling.
+    pub seed: u64,
+    /// What is read.
+    pub data: DataConfig,
+    /// The network.
+    pub model: ModelConfig,
+    /// The optimiser.
+    pub optim: OptimConfig,
+    /// Checkpoints.
+    pub checkpoints: CheckpointConfig,
+    /// Rollouts during training.
+    pub eval: EvalConfig,
+}
+
+/// A named starting point.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The paper's hyperparameters (appendix table): ResNet-18 on RGB-D of both cameras, 50-step
+    /// windows, LSTM 1200 or tiers of 1000 and 400. For a GPU.
+    Paper,
+    /// Sized to train in hours on a laptop CPU: the light trunk on both RGB cameras, the scan
+    /// and proprioception; 10-step windows; LSTM 400 or tiers of 300 and 100.
+    Cpu,
+}
+
+/// What training reads.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Observation keys the policy sees.
+    pub observations: Vec<String>,
+    /// Steps per training window.
+    pub seq_len: usize,
+    /// Windows per batch.
+    pub batch: usize,
+    /// Every `valid_every`-th episode (of a seeded shuffle) is held out for validation; 0: none.
+    pub valid_every: usize,
+    /// Validation batches per epoch.
+    pub valid_batches: usize,
+}
+
+/// The network's sizes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Image trunk.
+    pub trunk: ImageTrunk,
+    /// Spatial-softmax keypoints per image.
+    pub keypoints: usize,
+    /// Features per image.
+    pub image_features: usize,
+    /// Features of the scan.
+    pub scan_features: usize,
+    /// Random crop (height, width) at train time, centre crop at evaluation; absent: none.
+    pub crop: Option<(usize, usize)>,
+    /// BC-RNN: LSTM units per layer.
+    pub rnn_hidden: usize,
+    /// BC-RNN: layers.
+    pub rnn_layers: usize,
+    /// Rollout steps between resets of the recurrent state.
+    pub rnn_horizon: usize,
+    /// BC-TieredRNN: the tiers, fastest first.
+    pub tiers: Vec<TierConfig>,
+    /// BC-TieredRNN: width of z.
+    pub tier_z_dim: usize,
+    /// Actor MLP widths.
+    pub actor: Vec<usize>,
+    /// GMM components.
+    pub gmm_modes: usize,
+    /// Smallest GMM scale.
+    pub gmm_min_std: f64,
+    /// The scale of every component at low-noise evaluation.
+    pub gmm_low_noise_std: f64,
+}
+
+/// The optimiser and the length of training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Adam's learning rate.
+    pub lr: f64,
+    /// Epochs.
+    pub epochs: usize,
+    /// Gradient steps per epoch (robomimic's `epoch_every_n_steps`).
+    pub steps_per_epoch: usize,
+}
+
+/// When checkpoints are written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointConfig {
+    /// Every this many epochs (and the last); the best by validation loss, or by success once
+    /// evaluations run, is kept as `best` too.
+    pub every: usize,
+}
+
+/// Rollouts in the env during training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Every this many epochs; 0: never.
+    pub every: usize,
+    /// Rollouts per evaluation (paper: 30).
+    pub episodes: usize,
+    /// Seed of the first rollout's episode (the next ones count up); keep them apart from the
+    /// training data's seeds.
+    pub first_seed: u64,
+    /// Kitchen layout.
+    pub layout: Layout,
+    /// Step limit per rollout; 0: the task's own horizon.
+    pub horizon: u32,
+    /// Rollouts run at once; 0: one per core.
+    pub jobs: usize,
+    /// Record every rollout as an episode under `out/rollouts/`.
+    pub record: bool,
+}
+
+impl TrainConfig {
+    /// A preset's values (dataset and out left for the file or the command line).
+    pub fn preset(preset: Preset) -> Self {
+        let paper = preset == Preset::Paper;
+        let observations = if paper {
+            vec!["rgb", "rgb_wrist", "depth", "depth_wrist", "scan", "proprio"]
+        } else {
+            vec!["rgb", "rgb_wrist", "scan", "proprio"]
+        };
+        Self {
+            preset,
+            dataset: PathBuf::new(),
+            out: PathBuf::new(),
+            algorithm: Algorithm::BcRnn,
+            seed: 1,
+            data: DataConfig {
+                observations: observations.into_iter().map(str::to_owned).collect(),
+                seq_len: if paper { 50 } else { 10 },
+                batch: if paper { 16 } else { 8 },
+                valid_every: 10,
+                valid_batches: 10,
+            },
+            model: ModelConfig {
+                trunk: if paper { ImageTrunk::Resnet18 } else { ImageTrunk::Light },
+                keypoints: 32,
+                image_features: 64,
+                scan_features: 64,
+                crop: Some((84, 112)),
+                rnn_hidden: if paper { 1200 } else { 400 },
+                rnn_layers: 2,
+                rnn_horizon: 50,
+                tiers: if paper {
+                    TieredRnnConfig::paper().tiers
+                } else {
+                    vec![
+                        TierConfig { hidden: 300, period: 1, horizon: 50 },
+                        TierConfig { hidden: 100, period: 10, horizon: 5 },
+                    ]
+                },
+                tier_z_dim: 32,
+                actor: vec![300, 400],
+                gmm_modes: 5,
+                gmm_min_std: 0.01,
+                gmm_low_noise_std: 1e-4,
+            },
+            optim: OptimConfig {
+                lr: 1e-4,
+                epochs: if paper { 600 } else { 100 },
+                steps_per_epoch: if paper { 500 } else { 200 },
+            },
+            checkpoints: CheckpointConfig { every: if paper { 50 } else { 10 } },
+            eval: EvalConfig {
+                every: if paper { 50 } else { 20 },
+                episodes: if paper { 30 } else { 10 },
+                first_seed: 0,
+                layout: Layout::Standard,
+                horizon: 0,
+                jobs: 0,
+                record: true,
+            },
+        }
+    }
+
+    /// Reads a config file: its `preset` (default `cpu`), then its fields over the preset's. A
+    /// relative `dataset` or `out` is taken from the file's folder.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+        let mut config = Self::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in [&mut config.dataset, &mut config.out] {
+            if p.is_relative() && !p.as_os_str().is_empty() {
+                *p = base.join(&*p);
+            }
+        }
+        Ok(config)
+    }
+
+    /// Parses a config's text (see [`TrainConfig::load`]).
+    pub fn parse(text: &str) -> anyhow::Result<Self> {
+        let file: toml::Table = toml::from_str(text)?;
+        let preset = match file.get("preset") {
+            Some(v) => Preset::deserialize(v.clone())?,
+            None => Preset::Cpu,
+        };
+        let mut merged = toml::Table::try_from(Self::preset(preset))?;
+        merge(&mut merged, file);
+        let config: Self = toml::Value::Table(merged).try_into()?;
+        config.check()?;
+        Ok(config)
+    }
+
+    /// The config as TOML (what a checkpoint stores beside its weights).
+    pub fn to_toml(&self) -> anyhow::Result<String> {
+        Ok(toml::to_string(self)?)
+    }
+
+    /// Refuses settings that cannot train.
+    pub fn check(&self) -> anyhow::Result<()> {
+        let d = &self.data;
+        anyhow::ensure!(!d.observations.is_empty(), "data.observations is empty: a policy needs at least one key");
+        anyhow::ensure!(d.seq_len > 0 && d.batch > 0, "data.seq_len and data.batch must be at least 1");
+        anyhow::ensure!(self.optim.lr > 0.0 && self.optim.lr.is_finite(), "optim.lr must be a positive number");
+        anyhow::ensure!(self.optim.steps_per_epoch > 0, "optim.steps_per_epoch must be at least 1");
+        anyhow::ensure!(self.checkpoints.every > 0, "checkpoints.every must be at least 1");
+        anyhow::ensure!(self.model.gmm_modes > 0, "model.gmm_modes must be at least 1");
+        if self.algorithm == Algorithm::BcTieredRnn {
+            anyhow::ensure!(!self.model.tiers.is_empty(), "model.tiers is empty");
+        }
+        Ok(())
+    }
+
+    /// The core this config's algorithm asks for.
+    pub fn core(&self) -> CoreConfig {
+        let m = &self.model;
+        match self.algorithm {
+            Algorithm::Bc => CoreConfig::Mlp,
+            Algorithm::BcRnn => CoreConfig::Rnn { hidden: m.rnn_hidden, layers: m.rnn_layers, horizon: m.rnn_horizon },
+            Algorithm::BcTieredRnn => {
+                CoreConfig::TieredRnn(TieredRnnConfig { tiers: m.tiers.clone(), z_dim: m.tier_z_dim })
+            }
+        }
+    }
+}
+
+/// `over`'s fields replace `base`'s; tables merge recursively.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}

@@ -1,0 +1,385 @@
+//! The training loop: the cache, the policy, Adam, epochs of windows, validation, rollouts,
+//! checkpoints, the metrics log and the plots.
+//!
+//! Determinism: the weights come from the run's seed; epoch `e`'s windows and crops from (seed,
+//! e). So a run resumed from the checkpoint of epoch `e` continues exactly as if it had not
+//! stopped.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use rand::SeedableRng as _;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::adam::Adam;
+use super::checkpoint::{CheckpointInfo, best_dir, epoch_dir, load_policy, save_checkpoint, saved_epochs};
+use super::loss_plot::write_plots;
+use super::train_config::TrainConfig;
+use crate::data::{Batch, CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
+use crate::eval::{RolloutSettings, default_jobs, evaluate, rollout_dir};
+use crate::model::{
+    Crop, GmmConfig, InputKind, ObservationEncoderConfig, ObservationInput, Parameters, Policy, PolicyConfig,
+    observation_tensors,
+};
+use momart_sim::dataset::KeyType;
+
+/// One line of `metrics.jsonl`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    /// 1-based.
+    pub epoch: usize,
+    /// Mean training loss (negative log-likelihood) over the epoch.
+    pub train_loss: f64,
+    /// Mean validation loss, when there is a validation split.
+    pub valid_loss: Option<f64>,
+    /// Training samples (steps of windows) per second of the epoch's training time.
+    pub samples_per_s: f64,
+    /// Seconds spent reading and preparing batches.
+    pub load_s: f64,
+    /// Seconds spent in forward, backward and the update.
+    pub step_s: f64,
+    /// Seconds since the run (or its resumption) started.
+    pub elapsed_s: f64,
+    /// This epoch's evaluation: success rate, when one ran.
+    pub success_rate: Option<f64>,
+    /// Its mean rollout length.
+    pub mean_steps: Option<f64>,
+    /// Its mean policy time per step, milliseconds.
+    pub policy_ms: Option<f64>,
+}
+
+/// What a finished run reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainSummary {
+    /// Every epoch, this run's and (when resumed) the earlier ones.
+    pub metrics: Vec<EpochMetrics>,
+    /// The best checkpoint.
+    pub best: Option<PathBuf>,
+    /// Weights in the policy.
+    pub parameters: usize,
+}
+
+impl TrainSummary {
+    /// The paper's statistic: the mean success rate of the three best evaluations.
+    pub fn best_three_success(&self) -> Option<f64> {
+        best_three_mean(self.metrics.iter().filter_map(|m| m.success_rate))
+    }
+}
+
+/// The mean of the three largest values (of fewer if there are fewer); none for none.
+pub fn best_three_mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(|a, b| b.total_cmp(a));
+    v.truncate(3);
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// The cache for `config`: `dataset/train.cache`, built (again) when missing, stale or lacking a
+/// key the config reads.
+pub fn prepare_cache(config: &TrainConfig, progress: &mut dyn FnMut(&str)) -> anyhow::Result<DatasetCache> {
+    let path = config.dataset.join("train.cache");
+    let mut keys: Vec<String> = config.data.observations.clone();
+    if path.exists() {
+        match DatasetCache::open(&path) {
+            Ok(cache) => {
+                let has = |k: &String| cache.header().keys.iter().any(|c| &c.name == k);
+                if cache.is_current() && keys.iter().all(has) {
+                    return Ok(cache);
+                }
+                // Keep what the old cache held, so that configs over the same data do not
+                // rebuild in turn.
+                keys.extend(cache.header().keys.iter().map(|k| k.name.clone()).filter(|k| k != "actions"));
+                keys.sort();
+                keys.dedup();
+            }
+            Err(e) => progress(&format!("rebuilding the cache: {e}")),
+        }
+    }
+    build_cache(&config.dataset, &path, &CacheSelection { all: false, keys: Some(keys) }, progress)?;
+    Ok(DatasetCache::open(&path)?)
+}
+
+/// The policy's shape for `config` over `cache`'s keys, with the normalisation of its index.
+pub fn policy_config(config: &TrainConfig, cache: &DatasetCache) -> anyhow::Result<PolicyConfig> {
+    let header = cache.header();
+    let mut inputs = Vec::new();
+    for name in &config.data.observations {
+        let key = cache.key(name)?;
+        let stats = |name: &str| -> anyhow::Result<(Vec<f32>, Vec<f32>)> {
+            let s = header
+                .stats
+                .get(name)
+                .ok_or_else(|| anyhow::anyhow!("the dataset index has no statistics for `{name}`"))?;
+            Ok((s.mean.iter().map(|&x| x as f32).collect(), s.std.iter().map(|&x| x as f32).collect()))
+        };
+        let kind = match (key.dtype, key.shape.as_slice()) {
+            (_, &[height, width, channels]) => InputKind::Image { height, width, channels },
+            (KeyType::F32, &[rays]) if name == "scan" => {
+                let (mean, std) = stats(name)?;
+                InputKind::Scan { rays, mean, std }
+            }
+            (KeyType::F32, &[_]) => {
+                let (mean, std) = stats(name)?;
+                InputKind::LowDim { mean, std }
+            }
+            (dtype, shape) => {
+                anyhow::bail!("key `{name}` ({dtype:?}, shape {shape:?}) is not an observation a policy reads")
+            }
+        };
+        inputs.push(ObservationInput { name: name.clone(), kind });
+    }
+    let action_dim = cache.key("actions")?.shape.iter().product();
+    let m = &config.model;
+    Ok(PolicyConfig {
+        observations: ObservationEncoderConfig {
+            inputs,
+            trunk: m.trunk,
+            keypoints: m.keypoints,
+            image_features: m.image_features,
+            scan_features: m.scan_features,
+            crop: m.crop,
+        },
+        core: config.core(),
+        actor: m.actor.clone(),
+        gmm: GmmConfig { modes: m.gmm_modes, action_dim, min_std: m.gmm_min_std, low_noise_std: m.gmm_low_noise_std },
+    })
+}
+
+/// The tensors of a batch: the policy's inputs (`batch * seq_len` samples) and the actions
+/// `[batch, seq_len, action_dim]`.
+pub fn batch_tensors(
+    config: &PolicyConfig,
+    batch: &Batch,
+    crop: Crop<'_>,
+    device: &Device,
+) -> anyhow::Result<(Vec<Tensor>, Tensor)> {
+    let n = batch.batch * batch.seq_len;
+    let inputs = observation_tensors(&config.observations, n, |k| batch.get(k), crop, device)?;
+    let Some(momart_sim::dataset::KeyValues::F32(actions)) = batch.get("actions") else {
+        anyhow::bail!("the batch has no actions")
+    };
+    let actions = Tensor::from_slice(actions, (batch.batch, batch.seq_len, config.gmm.action_dim), device)?;
+    Ok((inputs, actions))
+}
+
+fn epoch_seed(seed: u64, epoch: usize, stream: u64) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (epoch as u64).wrapping_mul(0xD1B5_4A32_D192_ED03) ^ stream
+}
+
+/// How a run reports as it goes.
+pub struct TrainProgress<'a> {
+    /// Show a progress bar (loss and throughput) per epoch.
+    pub bar: bool,
+    /// Told each finished epoch.
+    pub on_epoch: &'a mut dyn FnMut(&EpochMetrics),
+    /// Told what is happening outside epochs (caching, evaluating).
+    pub on_note: &'a mut dyn FnMut(&str),
+}
+
+/// Trains as `config` says. With `resume`, continues from the run's last checkpoint; without,
+/// refuses an `out` that already holds one.
+pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) -> anyhow::Result<TrainSummary> {
+    let TrainProgress { bar: show_bar, on_epoch, on_note } = progress;
+    config.check()?;
+    let out = &config.out;
+    anyhow::ensure!(!out.as_os_str().is_empty(), "the config names no `out` folder");
+    let saved = saved_epochs(out)?;
+    if !resume && !saved.is_empty() {
+        anyhow::bail!(
+            "{} already holds a run (epochs up to {}): pass --resume, or choose another out",
+            out.display(),
+            saved[saved.len() - 1]
+        );
+    }
+    std::fs::create_dir_all(out)?;
+    let device = Device::Cpu;
+    let cache = prepare_cache(config, &mut |m| on_note(m))?;
+    let policy_config = policy_config(config, &cache)?;
+    let params = Parameters::seeded(config.seed, DType::F32, &device);
+    let policy = Policy::new(&policy_config, params.var_builder())?;
+    let mut adam = Adam::new(params.vars(), config.optim.lr)?;
+    let config_toml = config.to_toml()?;
+
+    let metrics_path = out.join("metrics.jsonl");
+    let mut metrics: Vec<EpochMetrics> = Vec::new();
+    let mut start_epoch = 1;
+    if resume && let Some(&last) = saved.last() {
+        let dir = epoch_dir(out, last);
+        let info = super::checkpoint::read_checkpoint_info(&dir)?;
+        anyhow::ensure!(
+            info.policy == policy_config,
+            "{} was trained with another model or data; resume with the config it was started with",
+            dir.display()
+        );
+        params.load(&dir.join("model.safetensors"))?;
+        adam.load(&dir.join("optimizer.safetensors"))?;
+        start_epoch = last + 1;
+        if metrics_path.exists() {
+            for line in std::fs::read_to_string(&metrics_path)?.lines().filter(|l| !l.trim().is_empty()) {
+                let m: EpochMetrics = serde_json::from_str(line)?;
+                if m.epoch <= last {
+                    metrics.push(m);
+                }
+            }
+        }
+        on_note(&format!("resuming after epoch {last} from {}", dir.display()));
+    }
+    // The log holds exactly the epochs of the weights on disk: rewritten on resume.
+    let mut log = std::fs::File::create(&metrics_path)?;
+    for m in &metrics {
+        writeln!(log, "{}", serde_json::to_string(m)?)?;
+    }
+    std::fs::write(out.join("config.toml"), &config_toml)?;
+
+    let (train_episodes, valid_episodes) = split_by_episode(&cache, config.data.valid_every, config.seed);
+    let mut keys: Vec<&str> = vec!["actions"];
+    keys.extend(config.data.observations.iter().map(String::as_str));
+    let mut train_sampler = SequenceSampler::new(&cache, &train_episodes, &keys, config.data.seq_len, config.seed)?;
+    let mut valid_sampler = if valid_episodes.is_empty() {
+        None
+    } else {
+        Some(SequenceSampler::new(&cache, &valid_episodes, &keys, config.data.seq_len, config.seed)?)
+    };
+    let settings = RolloutSettings {
+        task: cache.header().task.clone(),
+        layout: config.eval.layout,
+        horizon: config.eval.horizon,
+        record: None,
+        policy_name: out.display().to_string(),
+    };
+    let jobs = if config.eval.jobs == 0 { default_jobs() } else { config.eval.jobs };
+    let mut best_score = metrics.iter().filter_map(score).fold(None, |best: Option<(f64, f64)>, s| match best {
+        Some(b) if b >= s => Some(b),
+        _ => Some(s),
+    });
+    let run_start = Instant::now();
+    let samples_per_step = config.data.batch * config.data.seq_len;
+    for epoch in start_epoch..=config.optim.epochs {
+        train_sampler.reseed(epoch_seed(config.seed, epoch, 1));
+        let mut crop_rng = ChaCha8Rng::seed_from_u64(epoch_seed(config.seed, epoch, 2));
+        let bar = if show_bar {
+            indicatif::ProgressBar::new(config.optim.steps_per_epoch as u64)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("epoch {prefix} {bar:30} {pos}/{len} {msg} [{elapsed} < {eta}]")
+                .map_err(|e| anyhow::anyhow!("{e}"))?,
+        );
+        bar.set_prefix(format!("{epoch}/{}", config.optim.epochs));
+        let (mut load_s, mut step_s, mut loss_sum) = (0.0, 0.0, 0.0);
+        for step in 0..config.optim.steps_per_epoch {
+            let t0 = Instant::now();
+            let batch = train_sampler.next_batch(&cache, config.data.batch)?;
+            let (inputs, actions) = batch_tensors(&policy_config, &batch, Crop::Random(&mut crop_rng), &device)?;
+            let t1 = Instant::now();
+            let loss = policy.loss(&inputs, &actions, true)?;
+            let grads = loss.backward()?;
+            adam.step(&grads)?;
+            let value = f64::from(loss.to_scalar::<f32>()?);
+            anyhow::ensure!(value.is_finite(), "the loss is {value} at epoch {epoch}, step {step}: training diverged");
+            loss_sum += value;
+            load_s += (t1 - t0).as_secs_f64();
+            step_s += t1.elapsed().as_secs_f64();
+            bar.inc(1);
+            let done = (step + 1) as f64;
+            bar.set_message(format!(
+                "loss {:.3}, {:.0} samples/s",
+                loss_sum / done,
+                done * samples_per_step as f64 / (load_s + step_s)
+            ));
+        }
+        bar.finish_and_clear();
+        let valid_loss = match &mut valid_sampler {
+            Some(sampler) => {
+                // The same validation windows every epoch, so that epochs compare.
+                sampler.reseed(epoch_seed(config.seed, 0, 3));
+                let mut sum = 0.0;
+                for _ in 0..config.data.valid_batches.max(1) {
+                    let batch = sampler.next_batch(&cache, config.data.batch)?;
+                    let (inputs, actions) = batch_tensors(&policy_config, &batch, Crop::Centre, &device)?;
+                    sum += f64::from(policy.loss(&inputs, &actions, false)?.to_scalar::<f32>()?);
+                }
+                Some(sum / config.data.valid_batches.max(1) as f64)
+            }
+            None => None,
+        };
+        let mut m = EpochMetrics {
+            epoch,
+            train_loss: loss_sum / config.optim.steps_per_epoch as f64,
+            valid_loss,
+            samples_per_s: (config.optim.steps_per_epoch * samples_per_step) as f64 / (load_s + step_s),
+            load_s,
+            step_s,
+            elapsed_s: run_start.elapsed().as_secs_f64(),
+            success_rate: None,
+            mean_steps: None,
+            policy_ms: None,
+        };
+        let last = epoch == config.optim.epochs;
+        if config.eval.every > 0 && config.eval.episodes > 0 && (epoch.is_multiple_of(config.eval.every) || last) {
+            on_note(&format!("epoch {epoch}: {} rollouts on {jobs} threads", config.eval.episodes));
+            let settings = RolloutSettings {
+                record: config.eval.record.then(|| rollout_dir(out, Some(epoch))),
+                ..settings.clone()
+            };
+            let evaluation = evaluate(
+                &policy,
+                &settings,
+                config.eval.first_seed,
+                config.eval.episodes,
+                epoch_seed(config.seed, epoch, 4),
+                jobs,
+                &|_| {},
+            )?;
+            m.success_rate = Some(evaluation.success_rate());
+            m.mean_steps = Some(evaluation.mean_steps());
+            m.policy_ms = Some(evaluation.policy_ms());
+            m.elapsed_s = run_start.elapsed().as_secs_f64();
+        }
+        writeln!(log, "{}", serde_json::to_string(&m)?)?;
+        log.flush()?;
+        let info = CheckpointInfo {
+            epoch,
+            task: cache.header().task.clone(),
+            policy: policy_config.clone(),
+            train_config: config_toml.clone(),
+            valid_loss: m.valid_loss,
+            success_rate: m.success_rate,
+        };
+        if epoch.is_multiple_of(config.checkpoints.every) || last {
+            save_checkpoint(&epoch_dir(out, epoch), &info, &params, &adam)?;
+        }
+        if let Some(s) = score(&m)
+            && best_score.is_none_or(|b| s > b)
+        {
+            best_score = Some(s);
+            save_checkpoint(&best_dir(out), &info, &params, &adam)?;
+        }
+        metrics.push(m.clone());
+        write_plots(out, &metrics)?;
+        on_epoch(&m);
+    }
+    let best = best_dir(out);
+    Ok(TrainSummary { metrics, best: best.exists().then_some(best), parameters: params.count() })
+}
+
+/// How good an epoch is, for the best checkpoint: its success rate when evaluated (ties broken
+/// by the lower validation loss); otherwise only by validation loss (or training loss). Epochs
+/// with an evaluation outrank those without.
+fn score(m: &EpochMetrics) -> Option<(f64, f64)> {
+    let loss = m.valid_loss.unwrap_or(m.train_loss);
+    match m.success_rate {
+        Some(rate) => Some((1.0 + rate, -loss)),
+        None => Some((0.0, -loss)),
+    }
+}
+
+/// Loads the policy of a checkpoint folder or of a run's best checkpoint.
+pub fn open_checkpoint(path: &Path) -> anyhow::Result<(Policy, CheckpointInfo)> {
+    let dir = if path.join("checkpoint.json").exists() { path.to_owned() } else { best_dir(path) };
+    load_policy(&dir)
+}
