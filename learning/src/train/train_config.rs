@@ -55,7 +55,8 @@ pub enum Preset {
     /// windows, LSTM 1200 or tiers of 1000 and 400. For a GPU.
     Paper,
     /// Sized to train in hours on a laptop CPU: the light trunk on both RGB cameras, the scan
-    /// and proprioception; 10-step windows; LSTM 400 or tiers of 300 and 100.
+    /// and proprioception; 10-step windows (and state resets); LSTM 400 or tiers of 300 and 100
+    /// with periods 1 and 5.
     Cpu,
 }
 
@@ -181,7 +182,9 @@ impl TrainConfig {
                 crop: Some((84, 112)),
                 rnn_hidden: if paper { 1200 } else { 400 },
                 rnn_layers: 2,
-                rnn_horizon: 50,
+                // The state is reset as often as training windows start from zero: further, it
+                // would run into states training never produced.
+                rnn_horizon: if paper { 50 } else { 10 },
                 tiers: if paper {
                     TieredRnnConfig::paper().tiers
                 } else {
@@ -256,8 +259,26 @@ impl TrainConfig {
         anyhow::ensure!(self.optim.steps_per_epoch > 0, "optim.steps_per_epoch must be at least 1");
         anyhow::ensure!(self.checkpoints.every > 0, "checkpoints.every must be at least 1");
         anyhow::ensure!(self.model.gmm_modes > 0, "model.gmm_modes must be at least 1");
-        if self.algorithm == Algorithm::BcTieredRnn {
-            anyhow::ensure!(!self.model.tiers.is_empty(), "model.tiers is empty");
+        // A recurrent state run past the window length meets states training never produced.
+        let seq = d.seq_len;
+        match self.algorithm {
+            Algorithm::Bc => {}
+            Algorithm::BcRnn => anyhow::ensure!(
+                self.model.rnn_horizon > 0 && self.model.rnn_horizon <= seq,
+                "model.rnn_horizon ({}) must be between 1 and data.seq_len ({seq})",
+                self.model.rnn_horizon
+            ),
+            Algorithm::BcTieredRnn => {
+                anyhow::ensure!(!self.model.tiers.is_empty(), "model.tiers is empty");
+                for (i, t) in self.model.tiers.iter().enumerate() {
+                    anyhow::ensure!(
+                        t.horizon > 0 && t.period * t.horizon <= seq,
+                        "tier {i}: period x horizon ({} x {}) must be between 1 and data.seq_len ({seq})",
+                        t.period,
+                        t.horizon
+                    );
+                }
+            }
         }
         Ok(())
     }

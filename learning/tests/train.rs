@@ -1,0 +1,173 @@
+//! Training end to end on a tiny dataset: configs, the loss going down, checkpoints, an exact
+//! resume, and rollouts of a checkpoint in the env, recorded.
+
+use std::path::Path;
+
+use momart_learning::eval::{RolloutSettings, evaluate};
+use momart_learning::train::{TrainConfig, TrainProgress, epoch_dir, load_policy, saved_epochs, train};
+use momart_sim::episode::{EpisodeWriter, Source, read_episode};
+use momart_sim::{Env, EnvConfig, Layout, ObservationSpec, exercise_action};
+
+/// `episodes` short episodes of the exercise actions, without cameras, marked successful so that
+/// training takes them.
+fn dataset(dir: &Path, episodes: u32, steps: u32) {
+    for i in 0..episodes {
+        let mut config = EnvConfig::new("lift-bowl");
+        config.observe = ObservationSpec::PROPRIO_ONLY;
+        let mut env = Env::new(config, u64::from(i)).expect("env");
+        let first = env.observe();
+        let mut writer = EpisodeWriter::create(&dir.join(format!("episode-{i}.mcap")), &env, Source::Expert, &first)
+            .expect("writer");
+        for s in 0..steps {
+            let action = exercise_action(s + 5 * i);
+            let outcome = env.step(&action).expect("step");
+            writer.record(&env, &action, None, &outcome).expect("record");
+        }
+        writer.finish(&env, true).expect("finish");
+    }
+}
+
+fn tiny_config(dataset: &Path, out: &Path, epochs: usize) -> TrainConfig {
+    let text = format!(
+        r#"
+preset = "cpu"
+dataset = "{}"
+out = "{}"
+algorithm = "bc-rnn"
+seed = 3
+
+[data]
+observations = ["proprio", "gt_nav"]
+seq_len = 4
+batch = 2
+valid_every = 3
+valid_batches = 2
+
+[model]
+rnn_hidden = 8
+rnn_horizon = 4
+actor = [8]
+gmm_modes = 2
+
+[optim]
+lr = 1e-3
+epochs = {epochs}
+steps_per_epoch = 3
+
+[checkpoints]
+every = 1
+
+[eval]
+every = 0
+"#,
+        dataset.display(),
+        out.display()
+    );
+    TrainConfig::parse(&text).expect("config")
+}
+
+fn quiet() -> (impl FnMut(&momart_learning::train::EpochMetrics), impl FnMut(&str)) {
+    (|_: &momart_learning::train::EpochMetrics| {}, |_: &str| {})
+}
+
+fn run(config: &TrainConfig, resume: bool) -> anyhow::Result<momart_learning::train::TrainSummary> {
+    let (mut on_epoch, mut on_note) = quiet();
+    train(config, resume, TrainProgress { bar: false, on_epoch: &mut on_epoch, on_note: &mut on_note })
+}
+
+fn weights(dir: &Path) -> Vec<(String, Vec<f32>)> {
+    let tensors =
+        candle_core::safetensors::load(dir.join("model.safetensors"), &candle_core::Device::Cpu).expect("load");
+    let mut out: Vec<(String, Vec<f32>)> =
+        tensors.into_iter().map(|(k, v)| (k, v.flatten_all().expect("flat").to_vec1().expect("vec"))).collect();
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out
+}
+
+#[test]
+fn presets_merge_with_the_file_and_bad_settings_are_refused() {
+    let paper = TrainConfig::parse("preset = \"paper\"\n[data]\nbatch = 4\n").expect("paper");
+    assert_eq!((paper.data.seq_len, paper.data.batch, paper.model.rnn_hidden), (50, 4, 1200));
+    assert_eq!(paper.model.tiers.len(), 2);
+    let cpu = TrainConfig::parse("").expect("cpu is the default");
+    assert_eq!(cpu, TrainConfig::preset(momart_learning::train::Preset::Cpu));
+    let typo = TrainConfig::parse("[optim]\nlearning_rate = 0.1\n").expect_err("unknown field");
+    assert!(typo.to_string().contains("learning_rate"), "{typo}");
+    let long = TrainConfig::parse("[model]\nrnn_horizon = 50\n").expect_err("horizon past the window");
+    assert!(long.to_string().contains("rnn_horizon"), "{long}");
+    // The config a checkpoint stores reads back as itself.
+    assert_eq!(TrainConfig::parse(&paper.to_toml().expect("toml")).expect("again"), paper);
+}
+
+#[test]
+fn training_fits_writes_checkpoints_and_resumes_exactly() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dir.path().join("data");
+    std::fs::create_dir(&data).expect("mkdir");
+    dataset(&data, 3, 12);
+
+    let straight = dir.path().join("straight");
+    let summary = run(&tiny_config(&data, &straight, 2), false).expect("train");
+    assert_eq!(summary.metrics.len(), 2);
+    assert!(summary.metrics.iter().all(|m| m.train_loss.is_finite() && m.valid_loss.is_some()));
+    assert_eq!(saved_epochs(&straight).expect("epochs"), [1, 2]);
+    assert!(straight.join("loss.png").exists() && straight.join("metrics.jsonl").exists());
+    assert!(summary.best.as_ref().is_some_and(|b| b.join("model.safetensors").exists()));
+
+    // A second start into the same folder is refused; a resume continues.
+    let stopped = dir.path().join("stopped");
+    run(&tiny_config(&data, &stopped, 1), false).expect("first epoch");
+    let again = run(&tiny_config(&data, &stopped, 2), false).expect_err("out holds a run");
+    assert!(again.to_string().contains("--resume"), "{again}");
+    let resumed = run(&tiny_config(&data, &stopped, 2), true).expect("resume");
+    assert_eq!(resumed.metrics.len(), 2);
+    for (a, b) in summary.metrics.iter().zip(&resumed.metrics) {
+        assert_eq!((a.epoch, a.train_loss, a.valid_loss), (b.epoch, b.train_loss, b.valid_loss));
+    }
+    assert_eq!(weights(&epoch_dir(&straight, 2)), weights(&epoch_dir(&stopped, 2)), "identical weights after resume");
+    let log = std::fs::read_to_string(stopped.join("metrics.jsonl")).expect("log");
+    assert_eq!(log.lines().count(), 2, "the log holds each epoch once");
+
+    // A checkpoint's policy rolls out in the env, recorded as an episode of the policy.
+    let (policy, info) = load_policy(&epoch_dir(&stopped, 2)).expect("load");
+    assert_eq!((info.epoch, info.task.as_str()), (2, "lift-bowl"));
+    let settings = RolloutSettings {
+        task: info.task.clone(),
+        layout: Layout::Standard,
+        horizon: 6,
+        record: Some(dir.path().join("rollouts")),
+        policy_name: "tiny".into(),
+    };
+    let first = evaluate(&policy, &settings, 40, 2, 9, 2, &|_| {}).expect("evaluate");
+    // A finished episode is never overwritten: the second evaluation records elsewhere.
+    let settings_again = RolloutSettings { record: Some(dir.path().join("rollouts-again")), ..settings.clone() };
+    assert!(evaluate(&policy, &settings, 40, 1, 9, 1, &|_| {}).is_err(), "a recorded rollout is not overwritten");
+    let second = evaluate(&policy, &settings_again, 40, 2, 9, 1, &|_| {}).expect("evaluate");
+    assert_eq!(first.rollouts.iter().map(|r| r.steps).collect::<Vec<_>>(), [6, 6]);
+    let episode = read_episode(first.rollouts[0].episode.as_ref().expect("recorded")).expect("read");
+    assert_eq!(episode.steps(), 6);
+    assert_eq!(episode.metadata.header.source, Source::Policy { name: "tiny".into() });
+    // The same seeds give the same actions, whatever the number of threads.
+    let again = read_episode(second.rollouts[0].episode.as_ref().expect("recorded")).expect("read");
+    let actions = |e: &momart_sim::episode::EpisodeData| e.actions.iter().map(|a| a.action).collect::<Vec<_>>();
+    assert_eq!(actions(&episode), actions(&again));
+}
+
+#[test]
+fn a_recurrent_policy_fits_one_episode_almost_deterministically() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dir.path().join("data");
+    std::fs::create_dir(&data).expect("mkdir");
+    dataset(&data, 1, 24);
+    let mut config = tiny_config(&data, &dir.path().join("run"), 8);
+    config.data.valid_every = 0;
+    config.data.batch = 8;
+    config.optim.steps_per_epoch = 40;
+    config.optim.lr = 3e-3;
+    config.model.rnn_hidden = 32;
+    config.model.actor = vec![32];
+    let summary = run(&config, false).expect("train");
+    let (first, last) = (summary.metrics[0].train_loss, summary.metrics[summary.metrics.len() - 1].train_loss);
+    // 10 action dimensions with scales near the 0.01 floor: -10 is a spread of ~0.1 per dimension.
+    assert!(last < first && last < -10.0, "loss {first} -> {last}");
+}
