@@ -65,24 +65,30 @@ impl Dims {
     }
 }
 
+/// The output positions `o` along one axis whose input `o * stride + k - pad` lies in `0..size`.
+fn valid_range(size: usize, out: usize, stride: usize, k: usize, pad: usize) -> std::ops::Range<usize> {
+    let lo = pad.saturating_sub(k).div_ceil(stride);
+    let hi = if size + pad > k { ((size + pad - k - 1) / stride + 1).min(out) } else { 0 };
+    lo..hi.max(lo)
+}
+
 /// For one kernel offset: the (column index, input index) pairs of the output positions that
-/// read inside the image.
+/// read inside the image (the valid ranges computed once, so the inner loop has no branches).
 fn for_each_tap(g: &ConvGeometry, d: &Dims, (ki, kj): (usize, usize), mut f: impl FnMut(usize, usize)) {
     let ((h, w), (oh, ow)) = (d.input, d.output);
-    for y in 0..oh {
-        let Some(iy) = (y * g.stride.0 + ki).checked_sub(g.padding.0).filter(|&iy| iy < h) else { continue };
-        for x in 0..ow {
-            let Some(ix) = (x * g.stride.1 + kj).checked_sub(g.padding.1).filter(|&ix| ix < w) else { continue };
-            f(y * ow + x, iy * w + ix);
+    let xs = valid_range(w, ow, g.stride.1, kj, g.padding.1);
+    for y in valid_range(h, oh, g.stride.0, ki, g.padding.0) {
+        let iy = y * g.stride.0 + ki - g.padding.0;
+        for x in xs.clone() {
+            f(y * ow + x, iy * w + x * g.stride.1 + kj - g.padding.1);
         }
     }
 }
 
-/// One image `[c, h, w]` → its columns `[c*kh*kw, oh*ow]`, or their transpose `[oh*ow,
-/// c*kh*kw]` (every entry written).
-fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims, transposed: bool) {
+/// One image `[c, h, w]` → its columns `[c*kh*kw, oh*ow]` (every entry written).
+fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims) {
     let (kh, kw) = g.kernel;
-    let (plane, rows) = (d.plane(), d.rows(g));
+    let plane = d.plane();
     let (h, w) = d.input;
     cols.fill(T::zero());
     for c in 0..d.channels {
@@ -90,12 +96,8 @@ fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims,
         for ki in 0..kh {
             for kj in 0..kw {
                 let r = (c * kh + ki) * kw + kj;
-                if transposed {
-                    for_each_tap(g, d, (ki, kj), |o, i| cols[o * rows + r] = channel[i]);
-                } else {
-                    let row = &mut cols[r * plane..(r + 1) * plane];
-                    for_each_tap(g, d, (ki, kj), |o, i| row[o] = channel[i]);
-                }
+                let row = &mut cols[r * plane..(r + 1) * plane];
+                for_each_tap(g, d, (ki, kj), |o, i| row[o] = channel[i]);
             }
         }
     }
@@ -155,7 +157,7 @@ fn forward<T: WithDType + nalgebra::RealField>(
         .for_each_init(
             || vec![T::zero(); rows * plane],
             |cols, (out, image)| {
-                im2col(image, cols, g, d, false);
+                im2col(image, cols, g, d);
                 view_mut(out, plane, o).gemm(T::one(), &view(cols, plane, rows), &w_t, T::zero());
                 for (channel, &b) in out.chunks_exact_mut(plane).zip(bias) {
                     for v in channel {
@@ -170,8 +172,15 @@ fn forward<T: WithDType + nalgebra::RealField>(
     out
 }
 
-/// The gradients of `x` and `weight` given the output's, `grad`: `dW^T += cols x dout^T` and
-/// `dcols^T = dout^T x W`.
+/// Transposes a row-major `[rows, cols]` buffer into `out` (`[cols, rows]`).
+fn transpose<T: Copy>(data: &[T], rows: usize, cols: usize, out: &mut [T]) {
+    for (i, &v) in data.iter().enumerate() {
+        out[(i % cols) * rows + i / cols] = v;
+    }
+}
+
+/// The gradients of `x` and `weight` given the output's, `grad`: `dW += dout x cols^T` and
+/// `dcols^T = dout^T x W`. Only the small `dout` of each image is transposed, not its columns.
 fn backward<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
@@ -182,28 +191,30 @@ fn backward<T: WithDType + nalgebra::RealField>(
     let (rows, plane, o) = (d.rows(g), d.plane(), d.out_channels);
     // The weight transposed (`[rows, o]` row-major), read as the column-major `o x rows` W.
     let mut weight_t = vec![T::zero(); weight.len()];
-    for (i, &v) in weight.iter().enumerate() {
-        weight_t[(i % rows) * o + i / rows] = v;
-    }
+    transpose(weight, o, rows, &mut weight_t);
     let w = view(&weight_t, o, rows);
     let mut dx = vec![T::zero(); x.len()];
-    let dw = dx
+    // dW accumulates column-major (`[rows, o]` row-major), transposed once at the end.
+    let dw_t = dx
         .par_chunks_mut(d.image())
         .zip(x.par_chunks(d.image()))
         .zip(grad.par_chunks(o * plane))
         .with_min_len(per_thread(x.len() / d.image()))
         .fold(
-            || (vec![T::zero(); o * rows], vec![T::zero(); rows * plane], vec![T::zero(); rows * plane]),
-            |(mut dw, mut cols_t, mut dcols), ((dx, image), grad)| {
-                im2col(image, &mut cols_t, g, d, true);
-                let grad_t = view(grad, plane, o);
-                view_mut(&mut dw, rows, o).gemm(T::one(), &view(&cols_t, rows, plane), &grad_t, T::one());
-                view_mut(&mut dcols, plane, rows).gemm(T::one(), &grad_t, &w, T::zero());
+            || {
+                let zeros = |n| vec![T::zero(); n];
+                (zeros(o * rows), zeros(rows * plane), zeros(rows * plane), zeros(o * plane))
+            },
+            |(mut dw_t, mut cols, mut dcols, mut grad_t), ((dx, image), grad)| {
+                im2col(image, &mut cols, g, d);
+                transpose(grad, o, plane, &mut grad_t);
+                view_mut(&mut dw_t, o, rows).gemm(T::one(), &view(&grad_t, o, plane), &view(&cols, plane, rows), T::one());
+                view_mut(&mut dcols, plane, rows).gemm(T::one(), &view(grad, plane, o), &w, T::zero());
                 col2im(&dcols, dx, g, d);
-                (dw, cols_t, dcols)
+                (dw_t, cols, dcols, grad_t)
             },
         )
-        .map(|(dw, _, _)| dw)
+        .map(|(dw_t, _, _, _)| dw_t)
         .reduce(
             || vec![T::zero(); o * rows],
             |mut a, b| {
@@ -211,6 +222,8 @@ fn backward<T: WithDType + nalgebra::RealField>(
                 a
             },
         );
+    let mut dw = vec![T::zero(); dw_t.len()];
+    transpose(&dw_t, rows, o, &mut dw);
     (dx, dw)
 }
 
