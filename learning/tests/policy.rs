@@ -116,6 +116,12 @@ fn the_resnet18_trunk_reduces_by_32_with_512_channels_in_both_modes() {
     let x = Tensor::rand(0f32, 1f32, (2, 1, 84, 112), &Device::Cpu).expect("x");
     assert_eq!(resnet.forward(&x, true).expect("train").dims(), &[2, 512, 3, 4]);
     assert_eq!(resnet.forward(&x, false).expect("eval").dims(), &[2, 512, 3, 4]);
+    // It trains: every weight gets a gradient (candle's own 3x3 stride-2 max pool has no backward).
+    let loss = resnet.forward(&x, true).expect("train").sqr().expect("sqr").mean_all().expect("mean");
+    let grads = loss.backward().expect("backward");
+    for (name, var) in params.vars().into_iter().filter(|(n, _)| !n.contains("running")) {
+        assert!(grads.get(&var).is_some(), "{name} has a gradient");
+    }
     // torchvision's names, so that its weights could be loaded.
     let names: Vec<String> = params.vars().into_iter().map(|(n, _)| n).collect();
     for name in ["conv1.weight", "bn1.running_mean", "layer2.0.downsample.0.weight", "layer4.1.bn2.bias"] {

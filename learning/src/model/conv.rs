@@ -208,7 +208,12 @@ fn backward<T: WithDType + nalgebra::RealField>(
             |(mut dw_t, mut cols, mut dcols, mut grad_t), ((dx, image), grad)| {
                 im2col(image, &mut cols, g, d);
                 transpose(grad, o, plane, &mut grad_t);
-                view_mut(&mut dw_t, o, rows).gemm(T::one(), &view(&grad_t, o, plane), &view(&cols, plane, rows), T::one());
+                view_mut(&mut dw_t, o, rows).gemm(
+                    T::one(),
+                    &view(&grad_t, o, plane),
+                    &view(&cols, plane, rows),
+                    T::one(),
+                );
                 view_mut(&mut dcols, plane, rows).gemm(T::one(), &view(grad, plane, o), &w, T::zero());
                 col2im(&dcols, dx, g, d);
                 (dw_t, cols, dcols, grad_t)

@@ -69,6 +69,24 @@ impl BasicBlock {
     }
 }
 
+/// One axis (2 or 3) of torchvision's 3x3, stride-2, padding-1 max pool, from ops candle can
+/// differentiate (its `max_pool2d` has no backward when the kernel differs from the stride):
+/// `out[i] = max(x[2i - 1], x[2i], x[2i + 1])`, as the even and odd elements of the padded axis.
+/// Zeros pad as well as -inf here: the input comes out of a ReLU.
+fn max_pool_3x3_stride_2(x: &Tensor, dim: usize) -> Result<Tensor> {
+    let len = x.dim(dim)?;
+    let out = (len + 1) / 2;
+    // Padded to 2 * out + 2: one before, the rest after.
+    let padded = x.pad_with_zeros(dim, 1, 2 * out + 1 - len)?;
+    let mut pairs = padded.dims().to_vec();
+    pairs[dim] = out + 1;
+    pairs.insert(dim + 1, 2);
+    let pairs = padded.reshape(pairs)?;
+    let even = pairs.narrow(dim + 1, 0, 1)?.squeeze(dim + 1)?;
+    let odd = pairs.narrow(dim + 1, 1, 1)?.squeeze(dim + 1)?;
+    even.narrow(dim, 0, out)?.maximum(&odd.narrow(dim, 0, out)?)?.maximum(&even.narrow(dim, 1, out)?)
+}
+
 /// The trunk.
 #[derive(Clone, Debug)]
 pub struct ResNet18 {
@@ -95,11 +113,33 @@ impl ResNet18 {
     /// `[n, channels, h, w]` → `[n, 512, h/32, w/32]` (rounded up).
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let x = self.stem.forward(x, train)?.relu()?;
-        // 3x3 stride-2 max pool with one pixel of padding: zeros pad as well as -inf after a ReLU.
-        let mut x = x.pad_with_zeros(2, 1, 1)?.pad_with_zeros(3, 1, 1)?.max_pool2d_with_stride(3, 2)?;
+        let mut x = max_pool_3x3_stride_2(&max_pool_3x3_stride_2(&x, 2)?, 3)?;
         for block in &self.blocks {
             x = block.forward(&x, train)?;
         }
         Ok(x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor};
+
+    #[test]
+    fn the_max_pool_matches_candles_forward_on_odd_and_even_sizes() {
+        for (h, w) in [(42, 56), (21, 28), (7, 9)] {
+            let x = Tensor::rand(0f32, 1f32, (2, 3, h, w), &Device::Cpu).expect("x");
+            let ours =
+                super::max_pool_3x3_stride_2(&super::max_pool_3x3_stride_2(&x, 2).expect("rows"), 3).expect("cols");
+            let theirs = x
+                .pad_with_zeros(2, 1, 1)
+                .and_then(|x| x.pad_with_zeros(3, 1, 1))
+                .and_then(|x| x.max_pool2d_with_stride(3, 2))
+                .expect("candle");
+            assert_eq!(ours.dims(), theirs.dims());
+            let diff: f32 =
+                (ours - theirs).expect("sub").abs().expect("abs").sum_all().expect("sum").to_scalar().expect("s");
+            assert_eq!(diff, 0.0);
+        }
     }
 }
