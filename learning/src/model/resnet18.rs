@@ -75,7 +75,7 @@ impl BasicBlock {
 /// Zeros pad as well as -inf here: the input comes out of a ReLU.
 fn max_pool_3x3_stride_2(x: &Tensor, dim: usize) -> Result<Tensor> {
     let len = x.dim(dim)?;
-    let out = (len + 1) / 2;
+    let out = len.div_ceil(2);
     // Padded to 2 * out + 2: one before, the rest after.
     let padded = x.pad_with_zeros(dim, 1, 2 * out + 1 - len)?;
     let mut pairs = padded.dims().to_vec();
