@@ -119,6 +119,10 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     run(&tiny_config(&data, &stopped, 1), false).expect("first epoch");
     let again = run(&tiny_config(&data, &stopped, 2), false).expect_err("out holds a run");
     assert!(again.to_string().contains("--resume"), "{again}");
+    let mut other = tiny_config(&data, &stopped, 2);
+    other.optim.lr = 0.5;
+    let changed = run(&other, true).expect_err("other settings");
+    assert!(changed.to_string().contains("other settings"), "{changed}");
     let resumed = run(&tiny_config(&data, &stopped, 2), true).expect("resume");
     assert_eq!(resumed.metrics.len(), 2);
     for (a, b) in summary.metrics.iter().zip(&resumed.metrics) {

@@ -165,6 +165,8 @@ pub fn evaluate(
 ) -> anyhow::Result<Evaluation> {
     let seeds: Vec<u64> = (first_seed..first_seed + episodes as u64).collect();
     let next = std::sync::atomic::AtomicUsize::new(0);
+    // Set by a worker that failed, so that the others stop at their next seed.
+    let failed = std::sync::atomic::AtomicBool::new(false);
     let jobs = jobs.clamp(1, seeds.len().max(1));
     let results = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..jobs)
@@ -175,17 +177,18 @@ pub fn evaluate(
                     loop {
                         let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         let Some(&seed) = seeds.get(i) else { return Ok(done) };
-                        let env = match &mut env {
-                            Some(env) => env,
-                            None => env.insert(env_for(policy, settings, seed)?),
-                        };
-                        let outcome = rollout(
-                            policy,
-                            env,
-                            seed,
-                            sample_seed ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15),
-                            settings,
-                        )?;
+                        if failed.load(std::sync::atomic::Ordering::Relaxed) {
+                            return Ok(done);
+                        }
+                        let result = (|| -> anyhow::Result<RolloutOutcome> {
+                            let env = match &mut env {
+                                Some(env) => env,
+                                None => env.insert(env_for(policy, settings, seed)?),
+                            };
+                            rollout(policy, env, seed, sample_seed ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15), settings)
+                        })();
+                        let outcome =
+                            result.inspect_err(|_| failed.store(true, std::sync::atomic::Ordering::Relaxed))?;
                         progress(&outcome);
                         done.push(outcome);
                     }

@@ -50,10 +50,19 @@ pub fn save_checkpoint(dir: &Path, info: &CheckpointInfo, params: &Parameters, a
     params.save(&partial.join("model.safetensors"))?;
     adam.save(&partial.join("optimizer.safetensors"))?;
     std::fs::write(partial.join("checkpoint.json"), serde_json::to_vec_pretty(info)?)?;
+    // The old folder moves aside before the new one takes its name, so a crash leaves one whole
+    // checkpoint under one of the two names.
+    let old = dir.with_file_name(format!("{name}.old"));
+    if old.exists() {
+        std::fs::remove_dir_all(&old)?;
+    }
     if dir.exists() {
-        std::fs::remove_dir_all(dir)?;
+        std::fs::rename(dir, &old)?;
     }
     std::fs::rename(&partial, dir)?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old)?;
+    }
     Ok(())
 }
 

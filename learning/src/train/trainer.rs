@@ -214,14 +214,34 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             "{} was trained with another model or data; resume with the config it was started with",
             dir.display()
         );
+        // Only the length of training and the evaluations may change on resume: anything else
+        // would make the continued run another run.
+        let mut started = TrainConfig::parse(&info.train_config)?;
+        started.optim.epochs = config.optim.epochs;
+        started.eval = config.eval.clone();
+        started.dataset.clone_from(&config.dataset);
+        started.out.clone_from(&config.out);
+        anyhow::ensure!(
+            &started == config,
+            "{} was trained with other settings (only optim.epochs and eval may change on resume): it was\n{}",
+            dir.display(),
+            info.train_config
+        );
+        // A best checkpoint from after the resumed epoch belongs to the discarded epochs.
+        let best = best_dir(out);
+        if super::checkpoint::read_checkpoint_info(&best).is_ok_and(|b| b.epoch > last) {
+            std::fs::remove_dir_all(&best)?;
+        }
         params.load(&dir.join("model.safetensors"))?;
         adam.load(&dir.join("optimizer.safetensors"))?;
         start_epoch = last + 1;
         if metrics_path.exists() {
             for line in std::fs::read_to_string(&metrics_path)?.lines().filter(|l| !l.trim().is_empty()) {
-                let m: EpochMetrics = serde_json::from_str(line)?;
-                if m.epoch <= last {
-                    metrics.push(m);
+                match serde_json::from_str::<EpochMetrics>(line) {
+                    Ok(m) if m.epoch <= last => metrics.push(m),
+                    Ok(_) => {}
+                    // A line torn by a crash: its epoch is trained again.
+                    Err(e) => on_note(&format!("{}: skipping a damaged line: {e}", metrics_path.display())),
                 }
             }
         }
@@ -326,18 +346,16 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
                 record: config.eval.record.then(|| rollout_dir(out, Some(epoch))),
                 ..settings.clone()
             };
-            let evaluation = evaluate(
-                &policy,
-                &settings,
-                config.eval.first_seed,
-                config.eval.episodes,
-                epoch_seed(config.seed, epoch, 4),
-                jobs,
-                &|_| {},
-            )?;
-            m.success_rate = Some(evaluation.success_rate());
-            m.mean_steps = Some(evaluation.mean_steps());
-            m.policy_ms = Some(evaluation.policy_ms());
+            let seed = epoch_seed(config.seed, epoch, 4);
+            // A failed evaluation is reported, not allowed to end the run and lose its training.
+            match evaluate(&policy, &settings, config.eval.first_seed, config.eval.episodes, seed, jobs, &|_| {}) {
+                Ok(evaluation) => {
+                    m.success_rate = Some(evaluation.success_rate());
+                    m.mean_steps = Some(evaluation.mean_steps());
+                    m.policy_ms = Some(evaluation.policy_ms());
+                }
+                Err(e) => on_note(&format!("epoch {epoch}: the evaluation failed, training goes on: {e:#}")),
+            }
             m.elapsed_s = run_start.elapsed().as_secs_f64();
         }
         writeln!(log, "{}", serde_json::to_string(&m)?)?;
