@@ -3,7 +3,10 @@
 
 use std::collections::HashMap;
 
+mod common;
+
 use candle_core::{DType, Device, Tensor, Var};
+use common::{check_gradients, max_abs_diff};
 use momart_learning::model::{Gmm, StackedLstm};
 use serde_json::Value;
 
@@ -30,21 +33,6 @@ fn tensor(v: &Value, dtype: DType) -> Tensor {
     let (mut shape, mut values) = (Vec::new(), Vec::new());
     walk(v, &mut shape, &mut values, 0);
     Tensor::from_vec(values, shape, &Device::Cpu).expect("tensor").to_dtype(dtype).expect("dtype")
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
-    (a - b)
-        .expect("sub")
-        .abs()
-        .expect("abs")
-        .flatten_all()
-        .expect("flat")
-        .max(0)
-        .expect("max")
-        .to_dtype(DType::F64)
-        .expect("f64")
-        .to_scalar::<f64>()
-        .expect("scalar")
 }
 
 #[test]
@@ -104,24 +92,7 @@ fn the_lstm_forward_pass_matches_an_independent_computation() {
 
 /// Compares `d loss / d var` from backprop with central differences, for every element of `var`.
 fn check_gradient(var: &Var, loss: impl Fn() -> Tensor) {
-    let grads = loss().backward().expect("backward");
-    let analytic: Vec<f64> = grads.get(var).expect("a gradient").flatten_all().expect("flat").to_vec1().expect("vec");
-    let base: Vec<f64> = var.as_tensor().flatten_all().expect("flat").to_vec1().expect("vec");
-    let eps = 1e-6;
-    for (i, &g) in analytic.iter().enumerate() {
-        let at = |delta: f64| {
-            let mut v = base.clone();
-            v[i] += delta;
-            var.set(&Tensor::from_vec(v, var.shape(), &Device::Cpu).expect("t")).expect("set");
-            loss().to_scalar::<f64>().expect("scalar")
-        };
-        let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
-        assert!(
-            (numeric - g).abs() < 1e-5 * (1.0 + numeric.abs()),
-            "element {i}: backprop {g}, finite differences {numeric}"
-        );
-    }
-    var.set(&Tensor::from_vec(base, var.shape(), &Device::Cpu).expect("t")).expect("reset");
+    check_gradients(&[("var".to_owned(), var.clone())], usize::MAX, loss);
 }
 
 #[test]

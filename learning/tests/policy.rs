@@ -2,46 +2,14 @@
 //! against candle's own convolution, gradients against finite differences, seeds and files
 //! against themselves.
 
+mod common;
+
 use candle_core::{DType, Device, Tensor, Var};
+use common::{check_gradients, max_abs_diff, values};
 use momart_learning::model::{
     Conv, ConvGeometry, CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput,
     Parameters, Policy, PolicyConfig, ResNet18, TierConfig, TieredRnn, TieredRnnConfig,
 };
-
-fn values(t: &Tensor) -> Vec<f64> {
-    t.flatten_all().expect("flat").to_dtype(DType::F64).expect("f64").to_vec1().expect("vec")
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
-    values(a).iter().zip(values(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
-}
-
-/// Backprop against central differences for up to `per_var` elements of each variable.
-fn check_gradients(vars: &[(String, Var)], per_var: usize, loss: impl Fn() -> Tensor) {
-    let grads = loss().backward().expect("backward");
-    let eps = 1e-6;
-    for (name, var) in vars {
-        let Some(grad) = grads.get(var) else { continue };
-        let analytic = values(grad);
-        let base = values(var.as_tensor());
-        let step = (base.len() / per_var).max(1);
-        for i in (0..base.len()).step_by(step).take(per_var) {
-            let at = |delta: f64| {
-                let mut v = base.clone();
-                v[i] += delta;
-                var.set(&Tensor::from_vec(v, var.shape(), &Device::Cpu).expect("t")).expect("set");
-                loss().to_scalar::<f64>().expect("scalar")
-            };
-            let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
-            assert!(
-                (numeric - analytic[i]).abs() < 1e-5 * (1.0 + numeric.abs()),
-                "{name}[{i}]: backprop {}, finite differences {numeric}",
-                analytic[i]
-            );
-        }
-        var.set(&Tensor::from_vec(base, var.shape(), &Device::Cpu).expect("t")).expect("reset");
-    }
-}
 
 #[test]
 fn the_convolution_matches_candles_where_candle_works_and_its_gradients_match_finite_differences() {
