@@ -6,34 +6,9 @@ use std::collections::HashMap;
 mod common;
 
 use candle_core::{DType, Device, Tensor, Var};
-use common::{check_gradients, max_abs_diff};
+use common::{check_gradients, fixture, max_abs_diff, tensor};
 use momart_learning::model::{Gmm, StackedLstm};
 use serde_json::Value;
-
-fn fixture(name: &str) -> Value {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name);
-    serde_json::from_str(&std::fs::read_to_string(&path).expect("fixture")).expect("json")
-}
-
-/// A nested JSON array as a tensor.
-fn tensor(v: &Value, dtype: DType) -> Tensor {
-    fn walk(v: &Value, shape: &mut Vec<usize>, out: &mut Vec<f64>, depth: usize) {
-        match v {
-            Value::Array(items) => {
-                if shape.len() == depth {
-                    shape.push(items.len());
-                }
-                for item in items {
-                    walk(item, shape, out, depth + 1);
-                }
-            }
-            other => out.push(other.as_f64().expect("a number")),
-        }
-    }
-    let (mut shape, mut values) = (Vec::new(), Vec::new());
-    walk(v, &mut shape, &mut values, 0);
-    Tensor::from_vec(values, shape, &Device::Cpu).expect("tensor").to_dtype(dtype).expect("dtype")
-}
 
 #[test]
 fn the_gmm_log_likelihood_matches_an_independent_computation() {

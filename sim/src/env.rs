@@ -402,6 +402,12 @@ impl Env {
     pub fn step_count(&self) -> u32 {
         self.episode.step
     }
+
+    /// Whether every arm joint is within the reset tolerance of the default pose (where an arm
+    /// reset ends: the error detector's `recover` waits for it).
+    pub fn arm_at_default_pose(&self) -> bool {
+        ArmController::at_default_pose(&self.config.arm, &self.episode.robot, &self.episode.world)
+    }
 }
 
 /// Puts the base at its starting pose and the torso, arm and head at their defaults.

@@ -1,11 +1,15 @@
-//! Training data: the episode cache ([`DatasetCache`]) and the sequence sampler
-//! ([`SequenceSampler`]).
+//! Training data: the episode cache ([`DatasetCache`]), the policies' sequence sampler
+//! ([`SequenceSampler`]) and the detector's (step, goal) pairs ([`GoalPairSampler`]).
 
 mod cache;
+mod goal_pairs;
 mod sequences;
+mod step_order;
 
 pub use cache::{CACHE_VERSION, CacheHeader, CacheSelection, CachedEpisode, CachedKey, DatasetCache, build_cache};
+pub use goal_pairs::{GoalPairSampler, GoalPairs};
 pub use sequences::{Batch, SequenceSampler, split_by_episode};
+pub use step_order::StepOrder;
 
 use std::path::PathBuf;
 

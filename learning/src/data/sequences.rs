@@ -7,8 +7,9 @@ use rand::seq::SliceRandom as _;
 use rand_chacha::ChaCha8Rng;
 
 use super::cache::DatasetCache;
+use super::step_order::{StepOrder, key_values};
 use super::{DataError, DataResult};
-use momart_sim::dataset::{KeyType, KeyValues};
+use momart_sim::dataset::KeyValues;
 
 /// Splits the cache's episodes into training and validation sets by episode (never by step, so
 /// no validation window shares an episode with a training one): every `valid_every`-th episode of
@@ -46,11 +47,9 @@ impl Batch {
 /// Draws windows of a split in a seeded order, epoch after epoch.
 #[derive(Debug)]
 pub struct SequenceSampler {
-    windows: Vec<(usize, u64)>,
+    order: StepOrder,
     seq_len: u64,
     keys: Vec<String>,
-    rng: ChaCha8Rng,
-    next: usize,
     scratch: Vec<u8>,
 }
 
@@ -63,61 +62,32 @@ impl SequenceSampler {
         for k in keys {
             cache.key(k)?;
         }
-        let mut windows = Vec::new();
-        for &e in episodes {
-            let steps = cache
-                .header()
-                .episodes
-                .get(e)
-                .ok_or_else(|| DataError::Usage(format!("no episode {e} in the cache")))?
-                .steps;
-            windows.extend((0..steps).map(|start| (e, start)));
-        }
-        if windows.is_empty() {
-            return Err(DataError::Usage("the split has no steps".into()));
-        }
-        let mut sampler = Self {
-            windows,
+        Ok(Self {
+            order: StepOrder::new(cache, episodes, seed)?,
             seq_len: seq_len as u64,
             keys: keys.iter().map(|k| (*k).to_owned()).collect(),
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            next: 0,
             scratch: Vec::new(),
-        };
-        sampler.windows.shuffle(&mut sampler.rng);
-        Ok(sampler)
+        })
     }
 
-    /// Starts the draw again from a fresh order seeded by `seed`, whatever was drawn before: a
-    /// training epoch seeded from (run seed, epoch) is the same epoch in a resumed run.
+    /// Starts the draw again from a fresh order seeded by `seed` ([`StepOrder::reseed`]).
     pub fn reseed(&mut self, seed: u64) {
-        self.windows.sort_unstable();
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
-        self.windows.shuffle(&mut self.rng);
-        self.next = 0;
+        self.order.reseed(seed);
     }
 
     /// Windows per epoch.
     pub fn len(&self) -> usize {
-        self.windows.len()
+        self.order.len()
     }
 
     /// Whether there are none (never: [`SequenceSampler::new`] refuses that).
     pub fn is_empty(&self) -> bool {
-        self.windows.is_empty()
+        self.order.len() == 0
     }
 
     /// The next `batch` windows (reshuffled at each epoch's end).
     pub fn next_batch(&mut self, cache: &DatasetCache, batch: usize) -> DataResult<Batch> {
-        let mut picked = Vec::with_capacity(batch);
-        for _ in 0..batch {
-            if self.next == self.windows.len() {
-                self.windows.shuffle(&mut self.rng);
-                self.next = 0;
-            }
-            picked.push(self.windows[self.next]);
-            self.next += 1;
-        }
+        let picked = self.order.take(batch);
         let mut keys = Vec::with_capacity(self.keys.len());
         for name in &self.keys {
             let key = cache.key(name)?;
@@ -125,13 +95,7 @@ impl SequenceSampler {
             for &(episode, start) in &picked {
                 cache.read_window(key, episode, start, self.seq_len, &mut self.scratch)?;
             }
-            let values = match key.dtype {
-                KeyType::U8 => KeyValues::U8(self.scratch.clone()),
-                KeyType::F32 => KeyValues::F32(
-                    self.scratch.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-                ),
-            };
-            keys.push((name.clone(), key.shape.clone(), values));
+            keys.push((name.clone(), key.shape.clone(), key_values(key.dtype, &self.scratch)));
         }
         Ok(Batch { batch, seq_len: self.seq_len as usize, keys })
     }

@@ -1,5 +1,18 @@
-//! Evaluation: policies rolled out in the simulator.
+//! Evaluation: policies rolled out in the simulator, optionally watched by the error detector,
+//! and the paper's counterfactual evaluation of detectors.
 
+mod counterfactual;
+mod intervention;
 mod rollout;
+mod supervised_rollout;
 
-pub use rollout::{Evaluation, RolloutOutcome, RolloutSettings, default_jobs, env_for, evaluate, rollout, rollout_dir};
+pub use counterfactual::{
+    DetectionCounts, DetectionEvaluation, DetectionReport, SeedOutcome, compare_signals, evaluate_detection,
+    first_firing,
+};
+pub use intervention::{ErrorSignal, InterventionConfig, Supervisor, Verdict};
+pub use rollout::{
+    Evaluation, RolloutOutcome, RolloutSettings, default_jobs, env_for, evaluate, for_each_seed, rollout, rollout_dir,
+    seed_sampling,
+};
+pub use supervised_rollout::{DetectorWatch, Intervention, StateHistory, StepSignals};

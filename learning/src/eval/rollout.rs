@@ -1,19 +1,23 @@
 //! A policy driving the [`Env`] closed-loop: observations exactly as training saw them
 //! ([`live_observation_arrays`]), centre-cropped, the low-noise action applied, the recurrent
-//! state carried step to step and reset by the policy every horizon. Optionally recorded as an
-//! episode, which `momart-sim replay` and the admin page can show.
+//! state carried step to step and reset by the policy every horizon. Optionally watched by the
+//! error detector, which records its signals and, when allowed, intervenes (Algorithm 1:
+//! `recover` resets the arm, then the policy starts afresh; `terminate` ends the rollout).
+//! Optionally recorded as an episode, which `momart-sim replay` and the admin page can show.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use momart_sim::dataset::{KeyArray, live_observation_arrays};
 use momart_sim::episode::{EpisodeWriter, Source};
 use momart_sim::{Env, EnvConfig, Layout, ObservationSpec};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
-use crate::model::{Crop, InputKind, Policy, observation_tensors};
+use super::intervention::{Supervisor, Verdict};
+use super::supervised_rollout::{DetectorWatch, Intervention, StateHistory, StepSignals};
+use crate::model::{Crop, Cvae, InputKind, Policy, detector_states, observation_tensors, sample_low_noise};
 
 /// Where and how long to roll out.
 #[derive(Clone, Debug, PartialEq)]
@@ -45,19 +49,55 @@ pub struct RolloutOutcome {
     pub episode: Option<PathBuf>,
     /// Mean policy time per step (preprocessing and network), milliseconds.
     pub policy_ms: f64,
+    /// Mean detector time per scored step (preprocessing and network), milliseconds; 0 unwatched.
+    #[serde(default)]
+    pub detector_ms: f64,
+    /// The detector's interventions, in order.
+    #[serde(default)]
+    pub interventions: Vec<Intervention>,
+    /// Whether the detector ended the rollout.
+    #[serde(default)]
+    pub terminated: bool,
+    /// The error signals of every step the detector scored (written to their own file).
+    #[serde(skip)]
+    pub signals: Vec<StepSignals>,
 }
 
-/// The env a policy's observation keys need (cameras only when it reads images, the laser only
-/// when it reads the scan), checked against the sizes the policy was trained on.
-pub fn env_for(policy: &Policy, settings: &RolloutSettings, seed: u64) -> anyhow::Result<Env> {
+/// Where the rollout's actions come from.
+enum Mode {
+    /// The policy acts; `recovered` says whether a recover just ended (and reached the default
+    /// pose), so that this step's error is its re-check.
+    Policy { recovered: Option<bool> },
+    /// The arm resets; `steps` taken so far.
+    Recovering { steps: u32 },
+}
+
+/// The env a policy's observation keys need (cameras only when it or the `detector` reads
+/// images, the laser only when it reads the scan), checked against the sizes the policy and the
+/// detector were trained on.
+pub fn env_for(policy: &Policy, detector: Option<&Cvae>, settings: &RolloutSettings, seed: u64) -> anyhow::Result<Env> {
     let inputs = &policy.config().observations.inputs;
     let mut config = EnvConfig::new(&settings.task);
     config.layout = settings.layout;
     config.observe = ObservationSpec {
-        cameras: inputs.iter().any(|i| matches!(i.kind, InputKind::Image { .. })),
+        cameras: detector.is_some() || inputs.iter().any(|i| matches!(i.kind, InputKind::Image { .. })),
         laser: inputs.iter().any(|i| matches!(i.kind, InputKind::Scan { .. })),
     };
     let env = Env::new(config, seed)?;
+    if let Some(detector) = detector {
+        let c = &env.config().camera;
+        for image in &detector.config().state.images {
+            anyhow::ensure!(
+                (c.height as usize, c.width as usize) == (image.height, image.width),
+                "the detector was trained on {}x{} images (key {}), the env renders {}x{}",
+                image.height,
+                image.width,
+                image.name,
+                c.height,
+                c.width
+            );
+        }
+    }
     for input in inputs {
         let expected = match &input.kind {
             InputKind::Image { height, width, .. } => {
@@ -77,16 +117,26 @@ pub fn env_for(policy: &Policy, settings: &RolloutSettings, seed: u64) -> anyhow
 }
 
 /// Rolls `policy` out from `seed` in `env` (reset here); `sample_seed` seeds the mixture draws.
+/// The detector of `watch` draws nothing, so a watched rollout is the unwatched one until its
+/// first intervention.
 pub fn rollout(
     policy: &Policy,
     env: &mut Env,
     seed: u64,
     sample_seed: u64,
     settings: &RolloutSettings,
+    watch: Option<DetectorWatch<'_>>,
 ) -> anyhow::Result<RolloutOutcome> {
     let mut observation = env.reset(seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
     let mut state = policy.start()?;
+    let mut history = watch.map(|w| StateHistory::new(w.detector.config().horizon));
+    let mut supervisor = watch.and_then(|w| w.intervene).map(Supervisor::new);
+    let (mut signals, mut interventions, mut terminated) = (Vec::new(), Vec::new(), false);
+    let (mut detector_time, mut scored) = (0.0, 0u32);
+    let mut mode = Mode::Policy { recovered: None };
+    // The gripper command held while the arm resets: the policy's last.
+    let mut grasp = 0.0f32;
     let mut writer = match &settings.record {
         Some(dir) => {
             std::fs::create_dir_all(dir)?;
@@ -100,12 +150,72 @@ pub fn rollout(
     let config = &policy.config().observations;
     let (mut policy_time, mut steps, mut success, mut stages) = (0.0, 0u32, false, Vec::new());
     while steps < horizon {
-        let start = Instant::now();
         let arrays = live_observation_arrays(env, &observation);
         let find = |name: &str| arrays.iter().find(|a: &&KeyArray| a.name == name).map(|a| &a.values);
-        let inputs = observation_tensors(config, 1, find, Crop::Centre, &Device::Cpu)?;
-        let action = policy.act(&inputs, &mut state, &mut rng)?;
-        policy_time += start.elapsed().as_secs_f64();
+        let mut step_signals = None;
+        if let (Some(w), Some(history)) = (watch, &mut history) {
+            let start = Instant::now();
+            let now = detector_states(&w.detector.config().state, 1, find, &Device::Cpu)?;
+            step_signals = history.push(w.detector, now)?;
+            if step_signals.is_some() {
+                detector_time += start.elapsed().as_secs_f64();
+                scored += 1;
+            }
+        }
+        if let Mode::Recovering { steps: taken } = mode {
+            let reached = env.arm_at_default_pose();
+            if reached || taken >= supervisor.as_ref().map_or(0, |s| s.config().recover_steps) {
+                // The policy starts afresh from the recovered state, as at an episode's start.
+                state = policy.start()?;
+                mode = Mode::Policy { recovered: Some(reached) };
+            }
+        }
+        let action = match mode {
+            Mode::Recovering { ref mut steps } => {
+                *steps += 1;
+                signals.extend(step_signals);
+                arm_reset(grasp)
+            }
+            Mode::Policy { recovered } => {
+                let start = Instant::now();
+                let inputs = observation_tensors(config, 1, find, Crop::Centre, &Device::Cpu)?;
+                let gmm = policy.step_gmm(&inputs, &mut state)?;
+                let action = sample_low_noise(&gmm, policy.config().gmm.low_noise_std, &mut rng)?;
+                policy_time += start.elapsed().as_secs_f64();
+                if let Some(s) = &mut step_signals {
+                    let taken = Tensor::from_slice(&action, (1, action.len()), &Device::Cpu)?;
+                    s.policy_nll = Some(-f64::from(gmm.log_prob(&taken)?.to_vec1::<f32>()?[0]));
+                }
+                if let (Some(sup), Some(s)) = (&mut supervisor, &step_signals) {
+                    let value = s.value(sup.config().signal).unwrap_or(f64::NAN);
+                    let verdict = match recovered {
+                        Some(reached) => sup.after_recover(reached, value),
+                        None => sup.check(value),
+                    };
+                    if verdict != Verdict::Continue {
+                        interventions.push(Intervention { step: s.step, verdict, value });
+                    }
+                    mode = Mode::Policy { recovered: None };
+                    match verdict {
+                        Verdict::Continue => {}
+                        Verdict::Terminate => {
+                            signals.extend(step_signals);
+                            terminated = true;
+                            break;
+                        }
+                        Verdict::Recover => mode = Mode::Recovering { steps: 1 },
+                    }
+                }
+                signals.extend(step_signals);
+                if let Mode::Recovering { .. } = mode {
+                    // This step already resets instead of taking the policy's action.
+                    arm_reset(grasp)
+                } else {
+                    grasp = action[8];
+                    action
+                }
+            }
+        };
         let outcome = env.step_slice(&action)?;
         if let Some(w) = &mut writer {
             let applied = momart_sim::Action::from_slice(&action)?;
@@ -123,7 +233,26 @@ pub fn rollout(
         Some(w) => Some(w.finish(env, success)?),
         None => None,
     };
-    Ok(RolloutOutcome { seed, success, steps, stages, episode, policy_ms: 1e3 * policy_time / f64::from(steps.max(1)) })
+    Ok(RolloutOutcome {
+        seed,
+        success,
+        steps,
+        stages,
+        episode,
+        policy_ms: 1e3 * policy_time / f64::from(steps.max(1)),
+        detector_ms: 1e3 * detector_time / f64::from(scored.max(1)),
+        interventions,
+        terminated,
+        signals,
+    })
+}
+
+/// The arm reset command, holding the gripper command `grasp`, the base still.
+fn arm_reset(grasp: f32) -> Vec<f32> {
+    let mut action = vec![0.0f32; momart_sim::ACTION_DIM];
+    action[8] = grasp;
+    action[9] = 1.0;
+    action
 }
 
 /// Several rollouts over consecutive seeds.
@@ -163,34 +292,56 @@ pub fn evaluate(
     jobs: usize,
     progress: &(dyn Fn(&RolloutOutcome) + Sync),
 ) -> anyhow::Result<Evaluation> {
+    let rollouts = for_each_seed(policy, None, settings, first_seed, episodes, jobs, &|env, seed| {
+        let outcome = rollout(policy, env, seed, seed_sampling(sample_seed, seed), settings, None)?;
+        progress(&outcome);
+        Ok(outcome)
+    })?;
+    Ok(Evaluation { rollouts })
+}
+
+/// The mixture draws' seed of episode `seed` in an evaluation seeded `sample_seed`.
+pub fn seed_sampling(sample_seed: u64, seed: u64) -> u64 {
+    sample_seed ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// `run(env, seed)` for `episodes` seeds from `first_seed` on `jobs` threads, each with its own
+/// env for `policy` (and `detector`); the results in seed order. A failure stops the other
+/// threads at their next seed and is returned.
+pub fn for_each_seed<T: Send>(
+    policy: &Policy,
+    detector: Option<&Cvae>,
+    settings: &RolloutSettings,
+    first_seed: u64,
+    episodes: usize,
+    jobs: usize,
+    run: &(dyn Fn(&mut Env, u64) -> anyhow::Result<T> + Sync),
+) -> anyhow::Result<Vec<T>> {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     let seeds: Vec<u64> = (first_seed..first_seed + episodes as u64).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    // Set by a worker that failed, so that the others stop at their next seed.
-    let failed = std::sync::atomic::AtomicBool::new(false);
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
     let jobs = jobs.clamp(1, seeds.len().max(1));
     let results = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..jobs)
             .map(|_| {
-                scope.spawn(|| -> anyhow::Result<Vec<RolloutOutcome>> {
+                scope.spawn(|| -> anyhow::Result<Vec<(u64, T)>> {
                     let mut done = Vec::new();
                     let mut env: Option<Env> = None;
                     loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(&seed) = seeds.get(i) else { return Ok(done) };
-                        if failed.load(std::sync::atomic::Ordering::Relaxed) {
+                        if failed.load(Ordering::Relaxed) {
                             return Ok(done);
                         }
-                        let result = (|| -> anyhow::Result<RolloutOutcome> {
+                        let result = (|| -> anyhow::Result<T> {
                             let env = match &mut env {
                                 Some(env) => env,
-                                None => env.insert(env_for(policy, settings, seed)?),
+                                None => env.insert(env_for(policy, detector, settings, seed)?),
                             };
-                            rollout(policy, env, seed, sample_seed ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15), settings)
+                            run(env, seed)
                         })();
-                        let outcome =
-                            result.inspect_err(|_| failed.store(true, std::sync::atomic::Ordering::Relaxed))?;
-                        progress(&outcome);
-                        done.push(outcome);
+                        done.push((seed, result.inspect_err(|_| failed.store(true, Ordering::Relaxed))?));
                     }
                 })
             })
@@ -200,12 +351,12 @@ pub fn evaluate(
             .map(|w| w.join().map_err(|_| anyhow::anyhow!("a rollout thread panicked"))?)
             .collect::<Vec<_>>()
     });
-    let mut rollouts = Vec::new();
+    let mut all = Vec::new();
     for r in results {
-        rollouts.extend(r?);
+        all.extend(r?);
     }
-    rollouts.sort_by_key(|r| r.seed);
-    Ok(Evaluation { rollouts })
+    all.sort_by_key(|(seed, _)| *seed);
+    Ok(all.into_iter().map(|(_, t)| t).collect())
 }
 
 /// The default number of rollout threads: one per core.

@@ -1,9 +1,12 @@
 //! The networks, in candle: encoders per observation key, the recurrent cores, the GMM action
-//! head, and the policies built from them.
+//! head, the policies built from them, and the cVAE error detector.
 
 mod conv;
+mod cvae;
+mod detector_state;
 mod gmm;
 mod image_encoder;
+mod latent_mixture;
 mod mlp;
 mod observation_encoder;
 mod observation_tensors;
@@ -15,8 +18,11 @@ mod scan_encoder;
 mod tiered_rnn;
 
 pub use conv::{Conv, ConvGeometry};
+pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorSignals};
+pub use detector_state::{DetectorStateConfig, StateImage, detector_states};
 pub use gmm::{Gmm, GmmConfig, GmmHead, softplus};
 pub use image_encoder::{ImageEncoder, ImageEncoderConfig, ImageTrunk, spatial_softmax};
+pub use latent_mixture::{DiagonalGaussian, GaussianMixture, LOGVAR_RANGE, kl_estimate};
 pub use mlp::Mlp;
 pub use observation_encoder::{InputKind, ObservationEncoder, ObservationEncoderConfig, ObservationInput};
 pub use observation_tensors::{Crop, MIN_STD, observation_tensors};

@@ -10,7 +10,7 @@ use candle_core::{DType, Device};
 use serde::{Deserialize, Serialize};
 
 use super::adam::Adam;
-use crate::model::{Parameters, Policy, PolicyConfig};
+use crate::model::{Cvae, DetectorConfig, Parameters, Policy, PolicyConfig};
 
 /// `checkpoint.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -29,6 +29,23 @@ pub struct CheckpointInfo {
     pub success_rate: Option<f64>,
 }
 
+/// `checkpoint.json` of a detector.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetectorCheckpointInfo {
+    /// The epoch it ends.
+    pub epoch: usize,
+    /// Task of the training data.
+    pub task: String,
+    /// The network.
+    pub detector: DetectorConfig,
+    /// The training config, as TOML.
+    pub train_config: String,
+    /// Mean reconstruction error on the validation pairs, when there is a validation split.
+    pub valid_reconstruction: Option<f64>,
+    /// Its 99th percentile over validation pairs: where a threshold starts to fire on expert data.
+    pub valid_error_p99: Option<f64>,
+}
+
 /// The folder of the checkpoint of `epoch` under a run's `out`.
 pub fn epoch_dir(out: &Path, epoch: usize) -> PathBuf {
     out.join("checkpoints").join(format!("epoch-{epoch:04}"))
@@ -40,7 +57,7 @@ pub fn best_dir(out: &Path) -> PathBuf {
 }
 
 /// Writes a checkpoint folder at `dir`, replacing one that is there.
-pub fn save_checkpoint(dir: &Path, info: &CheckpointInfo, params: &Parameters, adam: &Adam) -> anyhow::Result<()> {
+pub fn save_checkpoint(dir: &Path, info: &impl Serialize, params: &Parameters, adam: &Adam) -> anyhow::Result<()> {
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint");
     let partial = dir.with_file_name(format!("{name}.partial"));
     if partial.exists() {
@@ -68,9 +85,14 @@ pub fn save_checkpoint(dir: &Path, info: &CheckpointInfo, params: &Parameters, a
 
 /// The checkpoint's description.
 pub fn read_checkpoint_info(dir: &Path) -> anyhow::Result<CheckpointInfo> {
+    read_info(dir, "a policy's")
+}
+
+/// `dir/checkpoint.json` as `T` (`what` names the kind, for the error).
+fn read_info<T: serde::de::DeserializeOwned>(dir: &Path, what: &str) -> anyhow::Result<T> {
     let path = dir.join("checkpoint.json");
     let text = std::fs::read(&path).map_err(|e| anyhow::anyhow!("{} is not a checkpoint: {e}", dir.display()))?;
-    serde_json::from_slice(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    serde_json::from_slice(&text).map_err(|e| anyhow::anyhow!("{} is not {what} checkpoint: {e}", path.display()))
 }
 
 /// A policy with a checkpoint's weights, for evaluation.
@@ -80,6 +102,25 @@ pub fn load_policy(dir: &Path) -> anyhow::Result<(Policy, CheckpointInfo)> {
     let policy = Policy::new(&info.policy, params.var_builder())?;
     params.load(&dir.join("model.safetensors"))?;
     Ok((policy, info))
+}
+
+/// A detector checkpoint's description.
+pub fn read_detector_info(dir: &Path) -> anyhow::Result<DetectorCheckpointInfo> {
+    read_info(dir, "a detector's")
+}
+
+/// A detector with a checkpoint's weights.
+pub fn load_detector(dir: &Path) -> anyhow::Result<(Cvae, DetectorCheckpointInfo)> {
+    let info = read_detector_info(dir)?;
+    let params = Parameters::seeded(0, DType::F32, &Device::Cpu);
+    let detector = Cvae::new(&info.detector, params.var_builder())?;
+    params.load(&dir.join("model.safetensors"))?;
+    Ok((detector, info))
+}
+
+/// A checkpoint folder as given, or a run folder's best checkpoint.
+pub fn checkpoint_dir(path: &Path) -> PathBuf {
+    if path.join("checkpoint.json").exists() { path.to_owned() } else { best_dir(path) }
 }
 
 /// The saved epochs of a run, in order.

@@ -1,16 +1,26 @@
-//! Training: the config and its presets, Adam, checkpoints, the loop, the metrics log and plots.
+//! Training: the configs and their presets, Adam, checkpoints, the policies' and the detector's
+//! loops, the metrics log and plots.
 
 mod adam;
 mod checkpoint;
-mod loss_plot;
+mod detector_config;
+mod detector_trainer;
+mod plots;
+mod run_folder;
 mod train_config;
 mod trainer;
 
 pub use adam::Adam;
 pub use checkpoint::{
-    CheckpointInfo, best_dir, epoch_dir, load_policy, read_checkpoint_info, save_checkpoint, saved_epochs,
+    CheckpointInfo, DetectorCheckpointInfo, best_dir, checkpoint_dir, epoch_dir, load_detector, load_policy,
+    read_checkpoint_info, read_detector_info, save_checkpoint, saved_epochs,
 };
-pub use loss_plot::write_plots;
+pub use detector_config::{DetectorDataConfig, DetectorModelConfig, DetectorOptimConfig, DetectorTrainConfig};
+pub use detector_trainer::{
+    DetectorEpochMetrics, DetectorSummary, detector_config, open_detector, pair_tensors, quantile, train_detector,
+};
+pub use plots::{write_plots, write_signal_plot};
+pub use run_folder::epoch_seed;
 pub use train_config::{
     Algorithm, CheckpointConfig, DataConfig, EvalConfig, ModelConfig, OptimConfig, Preset, TrainConfig,
 };

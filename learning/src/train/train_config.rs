@@ -222,25 +222,13 @@ impl TrainConfig {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
         let mut config = Self::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let base = path.parent().unwrap_or(Path::new("."));
-        for p in [&mut config.dataset, &mut config.out] {
-            if p.is_relative() && !p.as_os_str().is_empty() {
-                *p = base.join(&*p);
-            }
-        }
+        from_folder_of(path, [&mut config.dataset, &mut config.out]);
         Ok(config)
     }
 
     /// Parses a config's text (see [`TrainConfig::load`]).
     pub fn parse(text: &str) -> anyhow::Result<Self> {
-        let file: toml::Table = toml::from_str(text)?;
-        let preset = match file.get("preset") {
-            Some(v) => Preset::deserialize(v.clone())?,
-            None => Preset::Cpu,
-        };
-        let mut merged = toml::Table::try_from(Self::preset(preset))?;
-        merge(&mut merged, file);
-        let config: Self = toml::Value::Table(merged).try_into()?;
+        let config: Self = over_preset(text, Self::preset)?;
         config.check()?;
         Ok(config)
     }
@@ -292,6 +280,31 @@ impl TrainConfig {
             Algorithm::BcTieredRnn => {
                 CoreConfig::TieredRnn(TieredRnnConfig { tiers: m.tiers.clone(), z_dim: m.tier_z_dim })
             }
+        }
+    }
+}
+
+/// A config file's text over the preset it names (`preset`, default `cpu`).
+pub(super) fn over_preset<T: Serialize + serde::de::DeserializeOwned>(
+    text: &str,
+    preset: impl Fn(Preset) -> T,
+) -> anyhow::Result<T> {
+    let file: toml::Table = toml::from_str(text)?;
+    let named = match file.get("preset") {
+        Some(v) => Preset::deserialize(v.clone())?,
+        None => Preset::Cpu,
+    };
+    let mut merged = toml::Table::try_from(preset(named))?;
+    merge(&mut merged, file);
+    Ok(toml::Value::Table(merged).try_into()?)
+}
+
+/// Relative `paths` (not empty ones) taken from the folder of the config file at `file`.
+pub(super) fn from_folder_of<'a>(file: &Path, paths: impl IntoIterator<Item = &'a mut PathBuf>) {
+    let base = file.parent().unwrap_or(Path::new("."));
+    for p in paths {
+        if p.is_relative() && !p.as_os_str().is_empty() {
+            *p = base.join(&*p);
         }
     }
 }

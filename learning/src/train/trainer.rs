@@ -5,7 +5,6 @@
 //! e). So a run resumed from the checkpoint of epoch `e` continues exactly as if it had not
 //! stopped.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -15,8 +14,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::adam::Adam;
-use super::checkpoint::{CheckpointInfo, best_dir, epoch_dir, load_policy, save_checkpoint, saved_epochs};
-use super::loss_plot::write_plots;
+use super::checkpoint::{CheckpointInfo, best_dir, epoch_dir, load_policy, save_checkpoint};
+use super::plots::write_plots;
+use super::run_folder::{EpochRecord, MetricsLog, drop_later_best, epoch_bar, epoch_seed, start_run};
 use super::train_config::TrainConfig;
 use crate::data::{Batch, CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
 use crate::eval::{RolloutSettings, default_jobs, evaluate, rollout_dir};
@@ -51,6 +51,12 @@ pub struct EpochMetrics {
     pub policy_ms: Option<f64>,
 }
 
+impl EpochRecord for EpochMetrics {
+    fn epoch(&self) -> usize {
+        self.epoch
+    }
+}
+
 /// What a finished run reports.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainSummary {
@@ -77,11 +83,11 @@ pub fn best_three_mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
-/// The cache for `config`: `dataset/train.cache`, built (again) when missing, stale or lacking a
-/// key the config reads.
-pub fn prepare_cache(config: &TrainConfig, progress: &mut dyn FnMut(&str)) -> anyhow::Result<DatasetCache> {
-    let path = config.dataset.join("train.cache");
-    let mut keys: Vec<String> = config.data.observations.clone();
+/// The cache of `dataset`: `dataset/train.cache`, built (again) when missing, stale or lacking
+/// one of `keys`.
+pub fn prepare_cache(dataset: &Path, keys: &[String], progress: &mut dyn FnMut(&str)) -> anyhow::Result<DatasetCache> {
+    let path = dataset.join("train.cache");
+    let mut keys: Vec<String> = keys.to_vec();
     if path.exists() {
         match DatasetCache::open(&path) {
             Ok(cache) => {
@@ -98,7 +104,7 @@ pub fn prepare_cache(config: &TrainConfig, progress: &mut dyn FnMut(&str)) -> an
             Err(e) => progress(&format!("rebuilding the cache: {e}")),
         }
     }
-    build_cache(&config.dataset, &path, &CacheSelection { all: false, keys: Some(keys) }, progress)?;
+    build_cache(dataset, &path, &CacheSelection { all: false, keys: Some(keys) }, progress)?;
     Ok(DatasetCache::open(&path)?)
 }
 
@@ -165,16 +171,12 @@ pub fn batch_tensors(
     Ok((inputs, actions))
 }
 
-fn epoch_seed(seed: u64, epoch: usize, stream: u64) -> u64 {
-    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (epoch as u64).wrapping_mul(0xD1B5_4A32_D192_ED03) ^ stream
-}
-
-/// How a run reports as it goes.
-pub struct TrainProgress<'a> {
+/// How a run reports as it goes (`M`: its epochs' metrics).
+pub struct TrainProgress<'a, M = EpochMetrics> {
     /// Show a progress bar (loss and throughput) per epoch.
     pub bar: bool,
     /// Told each finished epoch.
-    pub on_epoch: &'a mut dyn FnMut(&EpochMetrics),
+    pub on_epoch: &'a mut dyn FnMut(&M),
     /// Told what is happening outside epochs (caching, evaluating).
     pub on_note: &'a mut dyn FnMut(&str),
 }
@@ -185,25 +187,15 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let TrainProgress { bar: show_bar, on_epoch, on_note } = progress;
     config.check()?;
     let out = &config.out;
-    anyhow::ensure!(!out.as_os_str().is_empty(), "the config names no `out` folder");
-    let saved = saved_epochs(out)?;
-    if !resume && !saved.is_empty() {
-        anyhow::bail!(
-            "{} already holds a run (epochs up to {}): pass --resume, or choose another out",
-            out.display(),
-            saved[saved.len() - 1]
-        );
-    }
-    std::fs::create_dir_all(out)?;
+    let saved = start_run(out, resume)?;
     let device = Device::Cpu;
-    let cache = prepare_cache(config, &mut |m| on_note(m))?;
+    let cache = prepare_cache(&config.dataset, &config.data.observations, &mut |m| on_note(m))?;
     let policy_config = policy_config(config, &cache)?;
     let params = Parameters::seeded(config.seed, DType::F32, &device);
     let policy = Policy::new(&policy_config, params.var_builder())?;
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
     let config_toml = config.to_toml()?;
 
-    let metrics_path = out.join("metrics.jsonl");
     let mut metrics: Vec<EpochMetrics> = Vec::new();
     let mut start_epoch = 1;
     if resume && let Some(&last) = saved.last() {
@@ -227,31 +219,14 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             dir.display(),
             info.train_config
         );
-        // A best checkpoint from after the resumed epoch belongs to the discarded epochs.
-        let best = best_dir(out);
-        if super::checkpoint::read_checkpoint_info(&best).is_ok_and(|b| b.epoch > last) {
-            std::fs::remove_dir_all(&best)?;
-        }
+        drop_later_best(out, last, |d| super::checkpoint::read_checkpoint_info(d).ok().map(|b| b.epoch))?;
         params.load(&dir.join("model.safetensors"))?;
         adam.load(&dir.join("optimizer.safetensors"))?;
         start_epoch = last + 1;
-        if metrics_path.exists() {
-            for line in std::fs::read_to_string(&metrics_path)?.lines().filter(|l| !l.trim().is_empty()) {
-                match serde_json::from_str::<EpochMetrics>(line) {
-                    Ok(m) if m.epoch <= last => metrics.push(m),
-                    Ok(_) => {}
-                    // A line torn by a crash: its epoch is trained again.
-                    Err(e) => on_note(&format!("{}: skipping a damaged line: {e}", metrics_path.display())),
-                }
-            }
-        }
+        metrics = MetricsLog::read(out, last, &mut |m| on_note(m))?;
         on_note(&format!("resuming after epoch {last} from {}", dir.display()));
     }
-    // The log holds exactly the epochs of the weights on disk: rewritten on resume.
-    let mut log = std::fs::File::create(&metrics_path)?;
-    for m in &metrics {
-        writeln!(log, "{}", serde_json::to_string(m)?)?;
-    }
+    let mut log = MetricsLog::create(out, &metrics)?;
     std::fs::write(out.join("config.toml"), &config_toml)?;
 
     let (train_episodes, valid_episodes) = split_by_episode(&cache, config.data.valid_every, config.seed);
@@ -280,16 +255,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     for epoch in start_epoch..=config.optim.epochs {
         train_sampler.reseed(epoch_seed(config.seed, epoch, 1));
         let mut crop_rng = ChaCha8Rng::seed_from_u64(epoch_seed(config.seed, epoch, 2));
-        let bar = if show_bar {
-            indicatif::ProgressBar::new(config.optim.steps_per_epoch as u64)
-        } else {
-            indicatif::ProgressBar::hidden()
-        };
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("epoch {prefix} {bar:30} {pos}/{len} {msg} [{elapsed} < {eta}]")
-                .map_err(|e| anyhow::anyhow!("{e}"))?,
-        );
-        bar.set_prefix(format!("{epoch}/{}", config.optim.epochs));
+        let bar = epoch_bar(show_bar, config.optim.steps_per_epoch, epoch, config.optim.epochs)?;
         let (mut load_s, mut step_s, mut loss_sum) = (0.0, 0.0, 0.0);
         for step in 0..config.optim.steps_per_epoch {
             let t0 = Instant::now();
@@ -358,8 +324,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             }
             m.elapsed_s = run_start.elapsed().as_secs_f64();
         }
-        writeln!(log, "{}", serde_json::to_string(&m)?)?;
-        log.flush()?;
+        log.append(&m)?;
         let info = CheckpointInfo {
             epoch,
             task: cache.header().task.clone(),
@@ -398,6 +363,5 @@ fn score(m: &EpochMetrics) -> Option<(f64, f64)> {
 
 /// Loads the policy of a checkpoint folder or of a run's best checkpoint.
 pub fn open_checkpoint(path: &Path) -> anyhow::Result<(Policy, CheckpointInfo)> {
-    let dir = if path.join("checkpoint.json").exists() { path.to_owned() } else { best_dir(path) };
-    load_policy(&dir)
+    load_policy(&super::checkpoint::checkpoint_dir(path))
 }

@@ -99,7 +99,7 @@ pub fn eval(
 
 /// Times the loader alone, then whole training steps, for a config's model and data.
 pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
-    let cache = prepare_cache(config, &mut |note| eprintln!("{note}"))?;
+    let cache = prepare_cache(&config.dataset, &config.data.observations, &mut |note| eprintln!("{note}"))?;
     let policy_config = policy_config(config, &cache)?;
     let params = Parameters::seeded(config.seed, DType::F32, &Device::Cpu);
     let policy = Policy::new(&policy_config, params.var_builder())?;

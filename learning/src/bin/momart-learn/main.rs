@@ -6,9 +6,11 @@ use std::time::Instant;
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use momart_learning::data::{CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
-use momart_learning::train::{Preset, TrainConfig};
+use momart_learning::eval::{ErrorSignal, InterventionConfig, RolloutSettings};
+use momart_learning::train::{DetectorTrainConfig, Preset, TrainConfig};
 
 mod commands;
+mod detector_commands;
 
 /// jemalloc keeps freed pages for reuse: with glibc, every large activation of every step was a
 /// fresh mapping, and page faults took a third of training time.
@@ -20,6 +22,41 @@ static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// A training run: its config file and what the command line overrides.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The config file (see `momart-learn config`)
+    #[arg(long)]
+    config: PathBuf,
+    /// Continue the run in the config's `out` from its last checkpoint
+    #[arg(long)]
+    resume: bool,
+    /// Override the config's dataset folder
+    #[arg(long)]
+    dataset: Option<PathBuf>,
+    /// Override the config's output folder
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override the config's number of epochs
+    #[arg(long)]
+    epochs: Option<usize>,
+}
+
+impl RunArgs {
+    /// The overrides applied to a config's dataset, out and epochs.
+    fn apply(&self, dataset: &mut PathBuf, out: &mut PathBuf, epochs: &mut usize) {
+        if let Some(d) = &self.dataset {
+            d.clone_into(dataset);
+        }
+        if let Some(o) = &self.out {
+            o.clone_into(out);
+        }
+        if let Some(e) = self.epochs {
+            *epochs = e;
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -39,29 +76,18 @@ enum Command {
         keys: Vec<String>,
     },
     /// Train a policy: `--config FILE` (TOML: a preset and the fields it overrides)
-    Train {
-        /// The config file (see `momart-learn config`)
-        #[arg(long)]
-        config: PathBuf,
-        /// Continue the run in the config's `out` from its last checkpoint
-        #[arg(long)]
-        resume: bool,
-        /// Override the config's dataset folder
-        #[arg(long)]
-        dataset: Option<PathBuf>,
-        /// Override the config's output folder
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Override the config's number of epochs
-        #[arg(long)]
-        epochs: Option<usize>,
-    },
+    Train(RunArgs),
     /// Print a preset's config as TOML, to start a config file from
     Config {
         /// Which preset
         #[arg(value_enum, default_value_t = Preset::Cpu)]
         preset: Preset,
+        /// The error detector's config instead of a policy's
+        #[arg(long)]
+        detector: bool,
     },
+    /// Train the cVAE error detector: `--config FILE` (see `momart-learn config --detector`)
+    TrainDetector(RunArgs),
     /// Roll a checkpoint's policy out in the simulator: success rate and mean episode length
     Eval {
         /// A checkpoint folder, or a run's folder (its best checkpoint)
@@ -90,6 +116,29 @@ enum Command {
         /// Record the rollouts as episodes in this folder
         #[arg(long)]
         record: Option<PathBuf>,
+        /// With this error detector (a checkpoint or a detector run's folder): roll every seed out
+        /// without and, where it fires, with it, and print the paper's Table 2 row
+        #[arg(long)]
+        detector: Option<PathBuf>,
+        /// The detector's signal that intervenes
+        #[arg(long, value_enum, default_value_t = ErrorSignal::Reconstruction)]
+        signal: ErrorSignal,
+        /// Its threshold (psi) [default: the paper's for the signal]
+        #[arg(long)]
+        threshold: Option<f64>,
+        /// The K-th error of a rollout terminates it
+        #[arg(long, default_value_t = 2)]
+        max_errors: usize,
+        /// Steps a recover may take to reset the arm
+        #[arg(long, default_value_t = 100)]
+        recover_steps: u32,
+        /// Thresholds of the other signals compared, as SIGNAL=THRESHOLD (comma-separated)
+        /// [default: the paper's]
+        #[arg(long, value_delimiter = ',')]
+        compare: Vec<String>,
+        /// Write report.json, every rollout's signals and their plots into this folder
+        #[arg(long)]
+        report: Option<PathBuf>,
     },
     /// Measure training speed: the loader alone and the full step, for a config
     BenchTrain {
@@ -121,23 +170,64 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Train { config, resume, dataset, out, epochs } => {
-            let mut config = TrainConfig::load(&config)?;
-            if let Some(d) = dataset {
-                config.dataset = d;
-            }
-            if let Some(o) = out {
-                config.out = o;
-            }
-            if let Some(e) = epochs {
-                config.optim.epochs = e;
-            }
-            commands::train(&config, resume)?;
+        Command::Train(run) => {
+            let mut config = TrainConfig::load(&run.config)?;
+            run.apply(&mut config.dataset, &mut config.out, &mut config.optim.epochs);
+            commands::train(&config, run.resume)?;
         }
-        Command::Config { preset } => print!("{}", TrainConfig::preset(preset).to_toml()?),
-        Command::Eval { checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record } => {
+        Command::Config { preset, detector: false } => print!("{}", TrainConfig::preset(preset).to_toml()?),
+        Command::Config { preset, detector: true } => print!("{}", DetectorTrainConfig::preset(preset).to_toml()?),
+        Command::TrainDetector(run) => {
+            let mut config = DetectorTrainConfig::load(&run.config)?;
+            run.apply(&mut config.dataset, &mut config.out, &mut config.optim.epochs);
+            detector_commands::train(&config, run.resume)?;
+        }
+        Command::Eval {
+            checkpoint,
+            task,
+            layout,
+            episodes,
+            seed,
+            sample_seed,
+            horizon,
+            jobs,
+            record,
+            detector,
+            signal,
+            threshold,
+            max_errors,
+            recover_steps,
+            compare,
+            report,
+        } => {
             let layout: momart_sim::Layout = layout.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
-            commands::eval(&checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record)?;
+            match detector {
+                None => commands::eval(&checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record)?,
+                Some(detector) => {
+                    anyhow::ensure!(max_errors > 0, "--max-errors must be at least 1");
+                    let intervention = InterventionConfig {
+                        signal,
+                        threshold: threshold.unwrap_or_else(|| signal.paper_threshold()),
+                        max_errors,
+                        recover_steps,
+                    };
+                    let request = detector_commands::DetectionRequest {
+                        detector,
+                        intervention,
+                        compare: detector_commands::comparison(&compare, intervention)?,
+                        report,
+                    };
+                    let settings = RolloutSettings {
+                        // Empty: the policy's own task.
+                        task: task.unwrap_or_default(),
+                        layout,
+                        horizon,
+                        record,
+                        policy_name: checkpoint.display().to_string(),
+                    };
+                    detector_commands::eval(&checkpoint, &request, &settings, episodes, seed, sample_seed, jobs)?;
+                }
+            }
         }
         Command::BenchTrain { config, steps } => commands::bench_train(&TrainConfig::load(&config)?, steps)?,
         Command::Cache { dir, out, all, keys } => {

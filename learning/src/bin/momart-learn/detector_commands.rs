@@ -1,0 +1,214 @@
+//! The subcommands of the error detector: training it, and the counterfactual evaluation of a
+//! policy with it (the paper's Table 2 row and the appendix's comparison of signals).
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use momart_learning::eval::{
+    DetectionEvaluation, ErrorSignal, InterventionConfig, RolloutSettings, default_jobs, evaluate_detection,
+};
+use momart_learning::train::{
+    DetectorEpochMetrics, DetectorTrainConfig, TrainProgress, open_checkpoint, open_detector, train_detector,
+    write_signal_plot,
+};
+
+fn print_epoch(m: &DetectorEpochMetrics) {
+    let mut line = format!(
+        "epoch {:>4}: train loss {:.5} (reconstruction {:.5}, kl {:.2})",
+        m.epoch, m.train_loss, m.train_reconstruction, m.train_kl
+    );
+    if let (Some(v), Some(p50), Some(p99)) = (m.valid_reconstruction, m.valid_error_p50, m.valid_error_p99) {
+        line += &format!(", valid reconstruction {v:.5} (median {p50:.5}, 99th percentile {p99:.5})");
+    }
+    line += &format!(", {:.0} pairs/s", m.pairs_per_s);
+    println!("{line}");
+}
+
+pub fn train(config: &DetectorTrainConfig, resume: bool) -> anyhow::Result<()> {
+    let bar = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let start = Instant::now();
+    let summary = train_detector(
+        config,
+        resume,
+        TrainProgress { bar, on_epoch: &mut print_epoch, on_note: &mut |note| eprintln!("{note}") },
+    )?;
+    println!(
+        "{} epochs, {} weights, {:.1} min; metrics in {}, plot loss.png",
+        summary.metrics.len(),
+        summary.parameters,
+        start.elapsed().as_secs_f64() / 60.0,
+        config.out.join("metrics.jsonl").display(),
+    );
+    if let Some(best) = &summary.best {
+        println!("best checkpoint: {}", best.display());
+    }
+    Ok(())
+}
+
+/// What `eval --detector` is asked.
+pub struct DetectionRequest {
+    pub detector: PathBuf,
+    pub intervention: InterventionConfig,
+    /// The appendix's comparison: each signal at its threshold.
+    pub compare: Vec<InterventionConfig>,
+    /// Where the report, every rollout's signals and their plots go.
+    pub report: Option<PathBuf>,
+}
+
+/// Parses `signal=threshold` pairs; signals not named keep the paper's thresholds.
+pub fn comparison(pairs: &[String], base: InterventionConfig) -> anyhow::Result<Vec<InterventionConfig>> {
+    let mut settings: Vec<InterventionConfig> = ErrorSignal::ALL
+        .iter()
+        .map(|&signal| InterventionConfig {
+            signal,
+            threshold: if signal == base.signal { base.threshold } else { signal.paper_threshold() },
+            ..base
+        })
+        .collect();
+    for pair in pairs {
+        let (name, value) =
+            pair.split_once('=').ok_or_else(|| anyhow::anyhow!("--compare takes SIGNAL=THRESHOLD, not `{pair}`"))?;
+        let signal = <ErrorSignal as clap::ValueEnum>::from_str(name, false)
+            .map_err(|_| anyhow::anyhow!("unknown signal `{name}` in --compare"))?;
+        let threshold: f64 =
+            value.parse().map_err(|_| anyhow::anyhow!("--compare {name}: `{value}` is not a number"))?;
+        if let Some(s) = settings.iter_mut().find(|s| s.signal == signal) {
+            s.threshold = threshold;
+        }
+    }
+    Ok(settings)
+}
+
+fn percent(x: Option<f64>) -> String {
+    x.map_or_else(|| "-".to_owned(), |x| format!("{:.1}%", 100.0 * x))
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn eval(
+    checkpoint: &Path,
+    request: &DetectionRequest,
+    settings: &RolloutSettings,
+    episodes: usize,
+    seed: u64,
+    sample_seed: u64,
+    jobs: Option<usize>,
+) -> anyhow::Result<()> {
+    let (policy, info) = open_checkpoint(checkpoint)?;
+    let (detector, detector_info) = open_detector(&request.detector)?;
+    let mut settings = settings.clone();
+    if settings.task.is_empty() {
+        settings.task.clone_from(&info.task);
+    }
+    if detector_info.task != settings.task {
+        eprintln!("note: the detector was trained on {}, the rollouts are of {}", detector_info.task, settings.task);
+    }
+    let settings = &settings;
+    let jobs = jobs.unwrap_or_else(default_jobs);
+    let start = Instant::now();
+    let evaluation = evaluate_detection(
+        &policy,
+        &detector,
+        settings,
+        request.intervention,
+        &request.compare,
+        seed,
+        episodes,
+        sample_seed,
+        jobs,
+        &|o| {
+            println!(
+                "  seed {}: without the detector {}; {}",
+                o.seed,
+                if o.success_without { "success" } else { "failure" },
+                match o.first_detection {
+                    Some(step) => format!(
+                        "it fires at step {step}, with it {}",
+                        if o.success_with { "success" } else { "failure" }
+                    ),
+                    None => "it never fires".to_owned(),
+                }
+            );
+        },
+    )?;
+    let r = &evaluation.report;
+    let steps: u32 = evaluation.rollouts.iter().map(|(w, _)| w.steps).sum();
+    let detector_ms = evaluation.rollouts.iter().map(|(w, _)| w.detector_ms * f64::from(w.steps)).sum::<f64>()
+        / f64::from(steps.max(1));
+    println!(
+        "{} {} (policy epoch {}, detector epoch {}), {} at {} (K = {}), {} seeds, {:.1} min on {jobs} threads:",
+        settings.task,
+        settings.layout,
+        info.epoch,
+        detector_info.epoch,
+        r.intervention.signal.name(),
+        r.intervention.threshold,
+        r.intervention.max_errors,
+        r.seeds,
+        start.elapsed().as_secs_f64() / 60.0
+    );
+    println!("| task | SR (no ED) | SR (ED) | ED precision | ED recall |");
+    println!("|---|---|---|---|---|");
+    println!(
+        "| {} | {} | {} | {} | {} |",
+        settings.task,
+        percent(Some(r.success_without)),
+        percent(Some(r.success_with)),
+        percent(r.counts.precision()),
+        percent(r.counts.recall())
+    );
+    println!(
+        "counts: {} true positives, {} false positives, {} true negatives, {} false negatives; detector {detector_ms:.2} ms/step",
+        r.counts.true_positives, r.counts.false_positives, r.counts.true_negatives, r.counts.false_negatives
+    );
+    println!("signals compared (from the rollouts without the detector):");
+    println!("| signal | threshold | precision | recall |");
+    println!("|---|---|---|---|");
+    for (c, counts) in &evaluation.comparison {
+        println!(
+            "| {} | {} | {} | {} |",
+            c.signal.name(),
+            c.threshold,
+            percent(counts.precision()),
+            percent(counts.recall())
+        );
+    }
+    if let Some(dir) = &request.report {
+        write_report(dir, &evaluation)?;
+        println!("report, signals and plots in {}", dir.display());
+    }
+    Ok(())
+}
+
+/// `report.json`, and per seed `signals/seed-NNNNNN.jsonl` and `plots/seed-NNNNNN.png` (the
+/// intervening signal over the rollout without the detector, with the threshold).
+fn write_report(dir: &Path, evaluation: &DetectionEvaluation) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir.join("signals"))?;
+    std::fs::create_dir_all(dir.join("plots"))?;
+    let report = serde_json::json!({
+        "report": evaluation.report,
+        "seeds": evaluation.seeds,
+        "comparison": evaluation.comparison.iter().map(|(c, n)| serde_json::json!({"setting": c, "counts": n})).collect::<Vec<_>>(),
+        "rollouts": evaluation.rollouts,
+    });
+    std::fs::write(dir.join("report.json"), serde_json::to_vec_pretty(&report)?)?;
+    let signal = evaluation.report.intervention.signal;
+    for (without, _) in &evaluation.rollouts {
+        let name = format!("seed-{:06}", without.seed);
+        let mut file =
+            std::io::BufWriter::new(std::fs::File::create(dir.join("signals").join(format!("{name}.jsonl")))?);
+        for s in &without.signals {
+            writeln!(file, "{}", serde_json::to_string(s)?)?;
+        }
+        file.flush()?;
+        let values: Vec<(u32, f64)> = without.signals.iter().filter_map(|s| Some((s.step, s.value(signal)?))).collect();
+        let title = format!(
+            "seed {}: {} without the detector",
+            without.seed,
+            if without.success { "success" } else { "failure" }
+        );
+        let path = dir.join("plots").join(format!("{name}.png"));
+        write_signal_plot(&path, &title, signal.name(), &values, evaluation.report.intervention.threshold)?;
+    }
+    Ok(())
+}

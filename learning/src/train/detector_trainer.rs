@@ -1,0 +1,261 @@
+//! The detector's training loop: (state, goal) pairs from the cache, the cVAE, Adam, validation
+//! (including the distribution of the reconstruction error on held-out expert pairs, which says
+//! where a threshold starts to fire), checkpoints, the metrics log and the plot. Deterministic
+//! and resumable as the policies' loop is.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use rand::SeedableRng as _;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution as _, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use super::adam::Adam;
+use super::checkpoint::{
+    DetectorCheckpointInfo, best_dir, checkpoint_dir, epoch_dir, load_detector, read_detector_info, save_checkpoint,
+};
+use super::detector_config::DetectorTrainConfig;
+use super::plots::write_detector_plots;
+use super::run_folder::{EpochRecord, MetricsLog, drop_later_best, epoch_bar, epoch_seed, start_run};
+use super::trainer::{TrainProgress, prepare_cache};
+use crate::data::{DatasetCache, GoalPairSampler, GoalPairs, split_by_episode};
+use crate::model::{Cvae, DetectorConfig, DetectorStateConfig, Parameters, StateImage, detector_states};
+
+/// One line of a detector run's `metrics.jsonl`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetectorEpochMetrics {
+    /// 1-based.
+    pub epoch: usize,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Its reconstruction part.
+    pub train_reconstruction: f64,
+    /// Its KL estimate (before weighting).
+    pub train_kl: f64,
+    /// Mean validation reconstruction error (the posterior's mean decoded, as at rollout).
+    pub valid_reconstruction: Option<f64>,
+    /// Median validation reconstruction error.
+    pub valid_error_p50: Option<f64>,
+    /// 99th percentile of the validation reconstruction error.
+    pub valid_error_p99: Option<f64>,
+    /// Training pairs per second.
+    pub pairs_per_s: f64,
+    /// Seconds since the run (or its resumption) started.
+    pub elapsed_s: f64,
+}
+
+impl EpochRecord for DetectorEpochMetrics {
+    fn epoch(&self) -> usize {
+        self.epoch
+    }
+}
+
+/// What a finished detector run reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectorSummary {
+    /// Every epoch.
+    pub metrics: Vec<DetectorEpochMetrics>,
+    /// The best checkpoint (lowest validation, or training, reconstruction error).
+    pub best: Option<PathBuf>,
+    /// Weights in the detector.
+    pub parameters: usize,
+}
+
+/// The detector's shape for `config` over `cache`'s image keys.
+pub fn detector_config(config: &DetectorTrainConfig, cache: &DatasetCache) -> anyhow::Result<DetectorConfig> {
+    let mut images = Vec::new();
+    for name in &config.data.images {
+        let key = cache.key(name)?;
+        let &[height, width, channels] = key.shape.as_slice() else {
+            anyhow::bail!("key `{name}` (shape {:?}) is not a camera image", key.shape)
+        };
+        images.push(StateImage { name: name.clone(), height, width, channels });
+    }
+    let state = DetectorStateConfig { images, downsample: config.data.downsample };
+    state.check().map_err(anyhow::Error::msg)?;
+    let m = &config.model;
+    Ok(DetectorConfig {
+        state,
+        horizon: config.data.horizon,
+        latent_dim: m.latent_dim,
+        prior_modes: m.prior_modes,
+        encoder: m.encoder.clone(),
+        decoder: m.decoder.clone(),
+        prior: m.prior.clone(),
+        kl_weight: m.kl_weight,
+    })
+}
+
+/// The state and goal tensors `[batch, dim]` of a batch of pairs.
+pub fn pair_tensors(config: &DetectorConfig, pairs: &GoalPairs, device: &Device) -> anyhow::Result<(Tensor, Tensor)> {
+    let n = pairs.states.batch;
+    let states = detector_states(&config.state, n, |k| pairs.states.get(k), device)?;
+    let goals = detector_states(&config.state, n, |k| pairs.goals.get(k), device)?;
+    Ok((states, goals))
+}
+
+fn standard_normal(rng: &mut ChaCha8Rng, shape: (usize, usize), device: &Device) -> candle_core::Result<Tensor> {
+    let values: Vec<f32> = (0..shape.0 * shape.1).map(|_| StandardNormal.sample(rng)).collect();
+    Tensor::from_vec(values, shape, device)
+}
+
+/// The `q`-quantile (0..=1) of `values` (sorted here), by the nearest rank.
+pub fn quantile(values: &mut [f64], q: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f64::total_cmp);
+    let rank = ((q * values.len() as f64).ceil() as usize).clamp(1, values.len());
+    Some(values[rank - 1])
+}
+
+/// Trains a detector as `config` says; `resume` continues from the run's last checkpoint.
+pub fn train_detector(
+    config: &DetectorTrainConfig,
+    resume: bool,
+    progress: TrainProgress<'_, DetectorEpochMetrics>,
+) -> anyhow::Result<DetectorSummary> {
+    let TrainProgress { bar: show_bar, on_epoch, on_note } = progress;
+    config.check()?;
+    let out = &config.out;
+    let saved = start_run(out, resume)?;
+    let device = Device::Cpu;
+    let cache = prepare_cache(&config.dataset, &config.data.images, &mut |m| on_note(m))?;
+    let detector_config = detector_config(config, &cache)?;
+    let params = Parameters::seeded(config.seed, DType::F32, &device);
+    let detector = Cvae::new(&detector_config, params.var_builder())?;
+    let mut adam = Adam::new(params.vars(), config.optim.lr)?;
+    let config_toml = config.to_toml()?;
+
+    let mut metrics: Vec<DetectorEpochMetrics> = Vec::new();
+    let mut start_epoch = 1;
+    if resume && let Some(&last) = saved.last() {
+        let dir = epoch_dir(out, last);
+        let info = read_detector_info(&dir)?;
+        anyhow::ensure!(
+            info.detector == detector_config,
+            "{} was trained with another detector or data; resume with the config it was started with",
+            dir.display()
+        );
+        let mut started = DetectorTrainConfig::parse(&info.train_config)?;
+        started.optim.epochs = config.optim.epochs;
+        started.dataset.clone_from(&config.dataset);
+        started.out.clone_from(&config.out);
+        anyhow::ensure!(
+            &started == config,
+            "{} was trained with other settings (only optim.epochs may change on resume): it was\n{}",
+            dir.display(),
+            info.train_config
+        );
+        drop_later_best(out, last, |d| read_detector_info(d).ok().map(|i| i.epoch))?;
+        params.load(&dir.join("model.safetensors"))?;
+        adam.load(&dir.join("optimizer.safetensors"))?;
+        start_epoch = last + 1;
+        metrics = MetricsLog::read(out, last, &mut |m| on_note(m))?;
+        on_note(&format!("resuming after epoch {last} from {}", dir.display()));
+    }
+    let mut log = MetricsLog::create(out, &metrics)?;
+    std::fs::write(out.join("config.toml"), &config_toml)?;
+
+    let (train_episodes, valid_episodes) = split_by_episode(&cache, config.data.valid_every, config.seed);
+    let keys: Vec<&str> = config.data.images.iter().map(String::as_str).collect();
+    let horizon = config.data.horizon;
+    let mut train_pairs = GoalPairSampler::new(&cache, &train_episodes, &keys, horizon, config.seed)?;
+    let mut valid_pairs = if valid_episodes.is_empty() {
+        None
+    } else {
+        Some(GoalPairSampler::new(&cache, &valid_episodes, &keys, horizon, config.seed)?)
+    };
+    let mut best_error = metrics.iter().map(reconstruction_score).fold(f64::INFINITY, f64::min);
+    let run_start = Instant::now();
+    let (batch, latent) = (config.data.batch, detector_config.latent_dim);
+    for epoch in start_epoch..=config.optim.epochs {
+        train_pairs.reseed(epoch_seed(config.seed, epoch, 1));
+        let mut noise_rng = ChaCha8Rng::seed_from_u64(epoch_seed(config.seed, epoch, 5));
+        let bar = epoch_bar(show_bar, config.optim.steps_per_epoch, epoch, config.optim.epochs)?;
+        let epoch_start = Instant::now();
+        let (mut loss_sum, mut reconstruction_sum, mut kl_sum) = (0.0, 0.0, 0.0);
+        for step in 0..config.optim.steps_per_epoch {
+            let pairs = train_pairs.next_batch(&cache, batch)?;
+            let (states, goals) = pair_tensors(&detector_config, &pairs, &device)?;
+            let noise = standard_normal(&mut noise_rng, (batch, latent), &device)?;
+            let loss = detector.loss(&states, &goals, &noise)?;
+            adam.step(&loss.total.backward()?)?;
+            let value = f64::from(loss.total.to_scalar::<f32>()?);
+            anyhow::ensure!(value.is_finite(), "the loss is {value} at epoch {epoch}, step {step}: training diverged");
+            loss_sum += value;
+            reconstruction_sum += f64::from(loss.reconstruction.to_scalar::<f32>()?);
+            kl_sum += f64::from(loss.kl.to_scalar::<f32>()?);
+            bar.inc(1);
+            let done = (step + 1) as f64;
+            bar.set_message(format!(
+                "reconstruction {:.4}, {:.0} pairs/s",
+                reconstruction_sum / done,
+                done * batch as f64 / epoch_start.elapsed().as_secs_f64()
+            ));
+        }
+        bar.finish_and_clear();
+        let train_s = epoch_start.elapsed().as_secs_f64();
+        let steps = config.optim.steps_per_epoch as f64;
+        let mut m = DetectorEpochMetrics {
+            epoch,
+            train_loss: loss_sum / steps,
+            train_reconstruction: reconstruction_sum / steps,
+            train_kl: kl_sum / steps,
+            valid_reconstruction: None,
+            valid_error_p50: None,
+            valid_error_p99: None,
+            pairs_per_s: steps * batch as f64 / train_s,
+            elapsed_s: 0.0,
+        };
+        if let Some(sampler) = &mut valid_pairs {
+            // The same validation pairs every epoch, so that epochs compare.
+            sampler.reseed(epoch_seed(config.seed, 0, 3));
+            let mut errors = Vec::new();
+            for _ in 0..config.data.valid_batches.max(1) {
+                let pairs = sampler.next_batch(&cache, batch)?;
+                let (states, goals) = pair_tensors(&detector_config, &pairs, &device)?;
+                let signals = detector.signals(&states, &goals)?;
+                errors.extend(signals.reconstruction.to_vec1::<f32>()?.into_iter().map(f64::from));
+            }
+            m.valid_reconstruction = Some(errors.iter().sum::<f64>() / errors.len() as f64);
+            m.valid_error_p50 = quantile(&mut errors, 0.5);
+            m.valid_error_p99 = quantile(&mut errors, 0.99);
+        }
+        m.elapsed_s = run_start.elapsed().as_secs_f64();
+        log.append(&m)?;
+        let info = DetectorCheckpointInfo {
+            epoch,
+            task: cache.header().task.clone(),
+            detector: detector_config.clone(),
+            train_config: config_toml.clone(),
+            valid_reconstruction: m.valid_reconstruction,
+            valid_error_p99: m.valid_error_p99,
+        };
+        if epoch.is_multiple_of(config.checkpoints.every) || epoch == config.optim.epochs {
+            save_checkpoint(&epoch_dir(out, epoch), &info, &params, &adam)?;
+        }
+        let error = reconstruction_score(&m);
+        if error < best_error {
+            best_error = error;
+            save_checkpoint(&best_dir(out), &info, &params, &adam)?;
+        }
+        metrics.push(m.clone());
+        write_detector_plots(out, &metrics)?;
+        on_epoch(&m);
+    }
+    let best = best_dir(out);
+    Ok(DetectorSummary { metrics, best: best.exists().then_some(best), parameters: params.count() })
+}
+
+/// What the best checkpoint minimises: the validation reconstruction error, else the training one.
+fn reconstruction_score(m: &DetectorEpochMetrics) -> f64 {
+    m.valid_reconstruction.unwrap_or(m.train_reconstruction)
+}
+
+/// Loads the detector of a checkpoint folder or of a detector run's best checkpoint.
+pub fn open_detector(path: &Path) -> anyhow::Result<(Cvae, DetectorCheckpointInfo)> {
+    load_detector(&checkpoint_dir(path))
+}
