@@ -118,8 +118,9 @@ impl Cvae {
     /// goal decoded whole: 0.05 against 0.023).
     pub fn decode(&self, z: &Tensor, state: &Tensor) -> Result<Tensor> {
         let raw = self.decoder_out.forward(&self.decoder.forward(&Tensor::cat(&[z, state], 1)?)?)?;
-        // The sigmoid from differentiable elementary ops.
-        (raw.neg()?.exp()? + 1.0)?.recip()
+        // candle_nn's sigmoid: built from exp and recip, its gradient is 0 x inf = NaN where a
+        // pixel's logit is very negative.
+        candle_nn::ops::sigmoid(&raw)
     }
 
     /// The training loss for `state`, `goal` `[n, dim]`; `noise` `[n, latent]` standard normal
