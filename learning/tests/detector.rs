@@ -325,6 +325,27 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     let weights = |dir: &std::path::Path| std::fs::read(dir.join("model.safetensors")).expect("weights");
     assert_eq!(weights(&epoch_dir(&config.out, 3)), weights(&epoch_dir(&split.out, 3)), "resume is exact");
 
+    // Fine-tuning starts from the trained weights: its first epoch fits better than a fresh
+    // run's first; a checkpoint of another shape is refused.
+    let tuned = momart_learning::train::DetectorTrainConfig {
+        init: Some(config.out.clone()),
+        out: tmp.path().join("tuned"),
+        optim: momart_learning::train::DetectorOptimConfig { epochs: 1, ..config.optim.clone() },
+        ..config.clone()
+    };
+    let first = train_quietly(&tuned, false).metrics[0].train_reconstruction;
+    assert!(first < summary.metrics[0].train_reconstruction, "{first} vs {:?}", summary.metrics[0]);
+    let mut other = tuned.clone();
+    other.model.latent_dim = 3;
+    other.out = tmp.path().join("other");
+    let err = momart_learning::train::train_detector(
+        &other,
+        false,
+        momart_learning::train::TrainProgress { bar: false, on_epoch: &mut |_| {}, on_note: &mut |_| {} },
+    )
+    .expect_err("another shape");
+    assert!(err.to_string().contains("is another detector"), "{err}");
+
     let (detector, info) = open_detector(&config.out).expect("detector");
     assert_eq!(info.task, "lift-bowl");
     let probe = probe_dir.join("train.cache");

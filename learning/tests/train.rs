@@ -132,6 +132,21 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     let log = std::fs::read_to_string(stopped.join("metrics.jsonl")).expect("log");
     assert_eq!(log.lines().count(), 2, "the log holds each epoch once");
 
+    // Fine-tuning from a checkpoint starts from its weights and keeps its normalisation: the
+    // first epoch's loss is that of the third epoch of a continued run, not of a fresh first.
+    let mut tuned = tiny_config(&data, &dir.path().join("tuned"), 1);
+    tuned.init = Some(straight.clone());
+    let first = run(&tuned, false).expect("fine-tune").metrics[0].train_loss;
+    assert!(first < summary.metrics[0].train_loss, "{first} vs {:?}", summary.metrics[0]);
+    let (_, tuned_info) = load_policy(&epoch_dir(&tuned.out, 1)).expect("tuned");
+    let (_, init_info) = load_policy(&epoch_dir(&straight, 2)).expect("init");
+    assert_eq!(tuned_info.policy, init_info.policy);
+    let mut other = tiny_config(&data, &dir.path().join("other"), 1);
+    other.init = Some(straight.clone());
+    other.model.rnn_hidden = 5;
+    let err = run(&other, false).expect_err("another network");
+    assert!(err.to_string().contains("is another network"), "{err}");
+
     // A checkpoint's policy rolls out in the env, recorded as an episode of the policy.
     let (policy, info) = load_policy(&epoch_dir(&stopped, 2)).expect("load");
     assert_eq!((info.epoch, info.task.as_str()), (2, "lift-bowl"));

@@ -19,6 +19,10 @@ pub struct DetectorTrainConfig {
     pub out: PathBuf,
     /// Seeds the weights, the split, the batches and the latent samples.
     pub seed: u64,
+    /// Fine-tune: start from this detector checkpoint's weights (a checkpoint folder or a run's
+    /// folder, its best) instead of seeded ones.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<PathBuf>,
     /// What is read.
     pub data: DetectorDataConfig,
     /// The network.
@@ -87,6 +91,7 @@ impl DetectorTrainConfig {
             dataset: PathBuf::new(),
             out: PathBuf::new(),
             seed: 1,
+            init: None,
             data: DetectorDataConfig {
                 images: images.into_iter().map(str::to_owned).collect(),
                 downsample: 3,
@@ -117,7 +122,7 @@ impl DetectorTrainConfig {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
         let mut config = Self::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        from_folder_of(path, [&mut config.dataset, &mut config.out]);
+        from_folder_of(path, [&mut config.dataset, &mut config.out].into_iter().chain(config.init.as_mut()));
         Ok(config)
     }
 

@@ -124,6 +124,19 @@ pub fn train_detector(
     let device = Device::Cpu;
     let cache = prepare_cache(&config.dataset, &config.data.images, &mut |m| on_note(m))?;
     let detector_config = detector_config(config, &cache)?;
+    let init = match &config.init {
+        Some(path) => {
+            let dir = checkpoint_dir(path);
+            let info = read_detector_info(&dir)?;
+            anyhow::ensure!(
+                info.detector == detector_config,
+                "{} is another detector than this config's (images or sizes differ): it cannot start this run",
+                dir.display()
+            );
+            Some(dir)
+        }
+        None => None,
+    };
     let params = Parameters::seeded(config.seed, DType::F32, &device);
     let detector = Cvae::new(&detector_config, params.var_builder())?;
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
@@ -155,6 +168,12 @@ pub fn train_detector(
         start_epoch = last + 1;
         metrics = MetricsLog::read(out, last, &mut |m| on_note(m))?;
         on_note(&format!("resuming after epoch {last} from {}", dir.display()));
+    }
+    if start_epoch == 1
+        && let Some(dir) = &init
+    {
+        params.load(&dir.join("model.safetensors"))?;
+        on_note(&format!("fine-tuning {}", dir.display()));
     }
     let mut log = MetricsLog::create(out, &metrics)?;
     std::fs::write(out.join("config.toml"), &config_toml)?;

@@ -35,6 +35,10 @@ pub struct TrainConfig {
     pub algorithm: Algorithm,
     /// Seeds the weights, the split, the batches, the crops and the evaluation's sampling.
     pub seed: u64,
+    /// Fine-tune: start from this checkpoint's weights (a checkpoint folder or a run's folder,
+    /// its best), keeping the normalisation it was trained with, instead of seeded ones.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<PathBuf>,
     /// What is read.
     pub data: DataConfig,
     /// The network.
@@ -167,6 +171,7 @@ impl TrainConfig {
             out: PathBuf::new(),
             algorithm: Algorithm::BcRnn,
             seed: 1,
+            init: None,
             data: DataConfig {
                 observations: observations.into_iter().map(str::to_owned).collect(),
                 seq_len: if paper { 50 } else { 10 },
@@ -222,7 +227,7 @@ impl TrainConfig {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
         let mut config = Self::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        from_folder_of(path, [&mut config.dataset, &mut config.out]);
+        from_folder_of(path, [&mut config.dataset, &mut config.out].into_iter().chain(config.init.as_mut()));
         Ok(config)
     }
 

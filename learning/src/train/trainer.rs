@@ -190,7 +190,22 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let saved = start_run(out, resume)?;
     let device = Device::Cpu;
     let cache = prepare_cache(&config.dataset, &config.data.observations, &mut |m| on_note(m))?;
-    let policy_config = policy_config(config, &cache)?;
+    let mut policy_config = policy_config(config, &cache)?;
+    let init = match &config.init {
+        Some(path) => {
+            let dir = super::checkpoint::checkpoint_dir(path);
+            let info = super::checkpoint::read_checkpoint_info(&dir)?;
+            anyhow::ensure!(
+                same_network(&info.policy, &policy_config),
+                "{} is another network than this config's (keys, sizes or algorithm differ): it cannot start this run",
+                dir.display()
+            );
+            // The inputs are normalised as the weights were trained to see them.
+            policy_config = info.policy;
+            Some(dir)
+        }
+        None => None,
+    };
     let params = Parameters::seeded(config.seed, DType::F32, &device);
     let policy = Policy::new(&policy_config, params.var_builder())?;
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
@@ -225,6 +240,12 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         start_epoch = last + 1;
         metrics = MetricsLog::read(out, last, &mut |m| on_note(m))?;
         on_note(&format!("resuming after epoch {last} from {}", dir.display()));
+    }
+    if start_epoch == 1
+        && let Some(dir) = &init
+    {
+        params.load(&dir.join("model.safetensors"))?;
+        on_note(&format!("fine-tuning {}", dir.display()));
     }
     let mut log = MetricsLog::create(out, &metrics)?;
     std::fs::write(out.join("config.toml"), &config_toml)?;
@@ -348,6 +369,27 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     }
     let best = best_dir(out);
     Ok(TrainSummary { metrics, best: best.exists().then_some(best), parameters: params.count() })
+}
+
+/// Whether two policies have the same network, whatever their inputs' normalisation.
+fn same_network(a: &PolicyConfig, b: &PolicyConfig) -> bool {
+    let mut a = a.clone();
+    if a.observations.inputs.len() != b.observations.inputs.len() {
+        return false;
+    }
+    for (x, y) in a.observations.inputs.iter_mut().zip(&b.observations.inputs) {
+        match (&mut x.kind, &y.kind) {
+            (InputKind::Scan { mean, std, .. }, InputKind::Scan { mean: m, std: s, .. })
+            | (InputKind::LowDim { mean, std }, InputKind::LowDim { mean: m, std: s })
+                if mean.len() == m.len() =>
+            {
+                mean.clone_from(m);
+                std.clone_from(s);
+            }
+            _ => {}
+        }
+    }
+    &a == b
 }
 
 /// How good an epoch is, for the best checkpoint: its success rate when evaluated (ties broken
