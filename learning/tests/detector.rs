@@ -274,30 +274,12 @@ fn train_quietly(
         .expect("train")
 }
 
-/// The mean reconstruction error over every (step, step + H) pair of each cached episode.
-fn mean_errors(detector: &Cvae, cache: &momart_learning::data::DatasetCache) -> Vec<(String, f64)> {
-    use momart_learning::data::GoalPairSampler;
-    use momart_learning::train::pair_tensors;
-    let config = detector.config();
-    cache
-        .header()
-        .episodes
-        .iter()
-        .enumerate()
-        .map(|(i, e)| {
-            let mut pairs = GoalPairSampler::new(cache, &[i], &["rgb"], config.horizon, 0).expect("pairs");
-            let batch = pairs.next_batch(cache, pairs.len()).expect("batch");
-            let (states, goals) = pair_tensors(config, &batch, &Device::Cpu).expect("tensors");
-            let errors = values(&detector.signals(&states, &goals).expect("signals").reconstruction);
-            (e.file.clone(), errors.iter().sum::<f64>() / errors.len() as f64)
-        })
-        .collect()
-}
-
 #[test]
 fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_catches_a_failing_policy() {
     use momart_learning::data::{CacheSelection, DatasetCache, build_cache};
-    use momart_learning::eval::{ErrorSignal, InterventionConfig, RolloutSettings, Verdict, evaluate_detection};
+    use momart_learning::eval::{
+        ErrorSignal, InterventionConfig, RolloutSettings, Verdict, evaluate_detection, score_episodes,
+    };
     use momart_learning::model::{
         CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput, Policy, PolicyConfig,
     };
@@ -351,9 +333,11 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     let probe = probe_dir.join("train.cache");
     build_cache(&probe_dir, &probe, &CacheSelection { all: true, keys: Some(vec!["rgb".into()]) }, |_| {})
         .expect("cache");
-    let errors = mean_errors(&detector, &DatasetCache::open(&probe).expect("open"));
-    assert_eq!(errors[0].0, "a-held-out.mcap");
-    let (held_out, perturbed) = (errors[0].1, errors[1].1);
+    // Scored as rollouts are: every t > H against t - H.
+    let scores = score_episodes(&detector, &DatasetCache::open(&probe).expect("open"), 32).expect("score");
+    assert_eq!(scores[0].file, "a-held-out.mcap");
+    assert_eq!(scores[0].errors.iter().map(|e| e.0).collect::<Vec<_>>(), (6..80).collect::<Vec<_>>());
+    let (held_out, perturbed) = (scores[0].mean(), scores[1].mean());
     // Measured: 0.023 and 0.047.
     assert!(perturbed > 1.5 * held_out, "held-out expert {held_out}, perturbed {perturbed}");
 

@@ -2,6 +2,7 @@
 //! and the paper's counterfactual evaluation of detectors.
 
 mod counterfactual;
+mod episode_scores;
 mod intervention;
 mod rollout;
 mod supervised_rollout;
@@ -10,6 +11,7 @@ pub use counterfactual::{
     DetectionCounts, DetectionEvaluation, DetectionReport, SeedOutcome, compare_signals, evaluate_detection,
     first_firing,
 };
+pub use episode_scores::{EpisodeScore, score_episodes};
 pub use intervention::{ErrorSignal, InterventionConfig, Supervisor, Verdict};
 pub use rollout::{
     Evaluation, RolloutOutcome, RolloutSettings, default_jobs, env_for, evaluate, for_each_seed, rollout, rollout_dir,

@@ -5,8 +5,10 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use momart_learning::data::{CacheSelection, DatasetCache, build_cache};
 use momart_learning::eval::{
     DetectionEvaluation, ErrorSignal, InterventionConfig, RolloutSettings, default_jobs, evaluate_detection,
+    score_episodes,
 };
 use momart_learning::train::{
     DetectorEpochMetrics, DetectorTrainConfig, TrainProgress, open_checkpoint, open_detector, train_detector,
@@ -210,5 +212,49 @@ fn write_report(dir: &Path, evaluation: &DetectionEvaluation) -> anyhow::Result<
         let path = dir.join("plots").join(format!("{name}.png"));
         write_signal_plot(&path, &title, signal.name(), &values, evaluation.report.intervention.threshold)?;
     }
+    Ok(())
+}
+
+/// Scores every episode of `dataset` and prints, per episode, its mean and largest error and the
+/// first step above `threshold`; with `plots`, each episode's curve.
+pub fn score(detector: &Path, dataset: &Path, threshold: f64, plots: Option<&Path>) -> anyhow::Result<()> {
+    let (detector, info) = open_detector(detector)?;
+    let keys = detector.config().state.images.iter().map(|i| i.name.clone()).collect();
+    let path = dataset.join("score.cache");
+    let current = DatasetCache::open(&path)
+        .is_ok_and(|c| c.is_current() && detector.config().state.images.iter().all(|i| c.key(&i.name).is_ok()));
+    if !current {
+        build_cache(dataset, &path, &CacheSelection { all: true, keys: Some(keys) }, |_| {})?;
+    }
+    let cache = DatasetCache::open(&path)?;
+    let start = Instant::now();
+    let scores = score_episodes(&detector, &cache, 256)?;
+    let pairs: usize = scores.iter().map(|s| s.errors.len()).sum();
+    println!("| episode | outcome | mean error | largest | first step above {threshold} |");
+    println!("|---|---|---|---|---|");
+    for s in &scores {
+        println!(
+            "| {} | {} | {:.4} | {:.4} | {} |",
+            s.file,
+            if s.success { "success" } else { "failure" },
+            s.mean(),
+            s.max(),
+            s.first_above(threshold).map_or_else(|| "-".to_owned(), |t| t.to_string())
+        );
+        if let Some(dir) = plots {
+            std::fs::create_dir_all(dir)?;
+            let name = s.file.trim_end_matches(".mcap");
+            write_signal_plot(&dir.join(format!("{name}.png")), name, "reconstruction", &s.errors, threshold)?;
+        }
+    }
+    let fired = scores.iter().filter(|s| s.first_above(threshold).is_some()).count();
+    println!(
+        "{} episodes (detector of {}, epoch {}): {fired} go above {threshold}; {pairs} steps scored in {:.1} s ({:.2} ms/step)",
+        scores.len(),
+        info.task,
+        info.epoch,
+        start.elapsed().as_secs_f64(),
+        1e3 * start.elapsed().as_secs_f64() / pairs.max(1) as f64
+    );
     Ok(())
 }

@@ -140,6 +140,20 @@ enum Command {
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Score recorded episodes with a detector (expert, teleoperated, recorded rollouts): the
+    /// reconstruction error at every step, per episode, to choose a threshold from data
+    ScoreDetector {
+        /// A detector checkpoint, or a detector run's folder (its best)
+        detector: PathBuf,
+        /// The dataset folder (every episode, failed ones too; cached as DIR/score.cache)
+        dataset: PathBuf,
+        /// The threshold to report firings at
+        #[arg(long, default_value_t = 0.05)]
+        threshold: f64,
+        /// Write each episode's error curve with the threshold as PNG into this folder
+        #[arg(long)]
+        plots: Option<PathBuf>,
+    },
     /// Measure training speed: the loader alone and the full step, for a config
     BenchTrain {
         /// The config file
@@ -228,6 +242,9 @@ fn main() -> anyhow::Result<()> {
                     detector_commands::eval(&checkpoint, &request, &settings, episodes, seed, sample_seed, jobs)?;
                 }
             }
+        }
+        Command::ScoreDetector { detector, dataset, threshold, plots } => {
+            detector_commands::score(&detector, &dataset, threshold, plots.as_deref())?;
         }
         Command::BenchTrain { config, steps } => commands::bench_train(&TrainConfig::load(&config)?, steps)?,
         Command::Cache { dir, out, all, keys } => {
