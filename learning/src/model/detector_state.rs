@@ -51,6 +51,22 @@ impl DetectorStateConfig {
     }
 }
 
+/// Adds the means of `f x f` blocks of one image `src` (rows of pixels of channels) into `out`.
+fn average_blocks<T: Copy>(src: &[T], value: impl Fn(T) -> f32, image: &StateImage, f: usize, out: &mut [f32]) {
+    let (w, c) = (image.width, image.channels);
+    let row = (w / f) * c;
+    let scale = 1.0 / (f * f) as f32;
+    for (y, pixels) in src.chunks_exact(w * c).enumerate() {
+        let out_row = &mut out[(y / f) * row..(y / f + 1) * row];
+        for (x, pixel) in pixels.chunks_exact(c).enumerate() {
+            let o = &mut out_row[(x / f) * c..(x / f + 1) * c];
+            for (acc, &v) in o.iter_mut().zip(pixel) {
+                *acc += value(v) * scale;
+            }
+        }
+    }
+}
+
 /// `[n, dim]` states for `n` steps; `values(name)` gives a key's raw values (`n` steps,
 /// row-major, as the cache stores them and the env gives them).
 pub fn detector_states<'v>(
@@ -68,12 +84,6 @@ pub fn detector_states<'v>(
         let Some(raw) = values(&image.name) else { candle_core::bail!("no values for image key {}", image.name) };
         let (h, w, c) = (image.height, image.width, image.channels);
         let frame = h * w * c;
-        let value = |i: usize| -> f32 {
-            match raw {
-                KeyValues::U8(v) => f32::from(v[i]) / 255.0,
-                KeyValues::F32(v) => v[i],
-            }
-        };
         let got = match raw {
             KeyValues::U8(v) => v.len(),
             KeyValues::F32(v) => v.len(),
@@ -81,21 +91,15 @@ pub fn detector_states<'v>(
         if got != n * frame {
             candle_core::bail!("{}: {got} values for {n} images of {h}x{w}x{c}", image.name)
         }
-        let (oh, ow) = (h / f, w / f);
-        let scale = 1.0 / (f * f) as f32;
+        let size = (h / f) * (w / f) * c;
         for s in 0..n {
-            let row = &mut out[s * dim + at..s * dim + at + oh * ow * c];
-            for y in 0..h {
-                for x in 0..w {
-                    let o = ((y / f) * ow + x / f) * c;
-                    let src = s * frame + (y * w + x) * c;
-                    for ch in 0..c {
-                        row[o + ch] += value(src + ch) * scale;
-                    }
-                }
+            let block = &mut out[s * dim + at..s * dim + at + size];
+            match raw {
+                KeyValues::U8(v) => average_blocks(&v[s * frame..(s + 1) * frame], |x| f32::from(x) / 255.0, image, f, block),
+                KeyValues::F32(v) => average_blocks(&v[s * frame..(s + 1) * frame], |x| x, image, f, block),
             }
         }
-        at += oh * ow * c;
+        at += size;
     }
     Tensor::from_vec(out, (n, dim), device)
 }
