@@ -77,7 +77,11 @@ fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
     assert!(cache.read_window(key, 2, 7, 1, &mut window).is_err(), "a window starts inside its episode");
     assert!(cache.key("sound").expect_err("no such key").to_string().contains("proprio"));
 
-    // A changed episode file makes the cache stale.
+    // An episode added to the folder makes the cache stale, and so does a changed one.
+    std::fs::copy(dir.path().join("episode-1.mcap"), dir.path().join("episode-9.mcap")).expect("copy");
+    assert!(!cache.is_current(), "a new episode is not in the cache");
+    std::fs::remove_file(dir.path().join("episode-9.mcap")).expect("remove");
+    assert!(cache.is_current());
     std::fs::write(dir.path().join("episode-1.mcap"), b"changed").expect("write");
     assert!(!cache.is_current());
 }

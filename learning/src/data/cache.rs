@@ -24,7 +24,7 @@ use super::{DataError, DataResult};
 
 const MAGIC: &[u8; 12] = b"MOMARTCACHE\0";
 /// The version of the layout this code writes and reads.
-pub const CACHE_VERSION: u32 = 1;
+pub const CACHE_VERSION: u32 = 2;
 const ALIGN: u64 = 64;
 
 /// One episode of the cache.
@@ -74,9 +74,25 @@ pub struct CacheHeader {
     pub keys: Vec<CachedKey>,
     /// Steps over all episodes.
     pub total_steps: u64,
+    /// Every episode file of the folder when the cache was built (cached or not, failed ones
+    /// too) and its length: an episode added, removed or changed since makes the cache stale.
+    pub source_files: BTreeMap<String, u64>,
     /// Per-key statistics of the dataset index (over the cached episodes' source), for
     /// normalisation.
     pub stats: BTreeMap<String, KeyStats>,
+}
+
+/// The folder's finished episode files and their lengths.
+fn episode_files(dir: &Path) -> DataResult<BTreeMap<String, u64>> {
+    let mut files = BTreeMap::new();
+    for entry in std::fs::read_dir(dir).map_err(io("cannot list", dir))? {
+        let entry = entry.map_err(io("cannot list", dir))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.ends_with(".mcap") {
+            files.insert(name, entry.metadata().map_err(io("cannot read", &entry.path()))?.len());
+        }
+    }
+    Ok(files)
 }
 
 /// An open cache file.
@@ -154,6 +170,7 @@ pub fn build_cache(
             other.file
         )));
     }
+    let source_files = episode_files(dir)?;
     let mut episodes = Vec::new();
     let mut total = 0u64;
     for e in &entries {
@@ -198,6 +215,7 @@ pub fn build_cache(
         episodes,
         keys,
         total_steps: total,
+        source_files,
         stats: index.stats.clone(),
     };
     // The arrays start after the header, padded: grow the room until the header (whose offsets
@@ -311,13 +329,10 @@ impl DatasetCache {
         })
     }
 
-    /// Whether the dataset folder still holds the cached episodes unchanged (same files, same
-    /// lengths).
+    /// Whether the dataset folder still holds the episodes it held when the cache was built:
+    /// the same files with the same lengths, none added, none removed.
     pub fn is_current(&self) -> bool {
-        self.header
-            .episodes
-            .iter()
-            .all(|e| std::fs::metadata(self.header.source.join(&e.file)).is_ok_and(|m| m.len() == e.file_bytes))
+        episode_files(&self.header.source).is_ok_and(|files| files == self.header.source_files)
     }
 
     /// Appends to `out` the raw bytes of `key` for steps `start..start + len` of `episode`; steps

@@ -95,7 +95,9 @@ pub fn detector_states<'v>(
         for s in 0..n {
             let block = &mut out[s * dim + at..s * dim + at + size];
             match raw {
-                KeyValues::U8(v) => average_blocks(&v[s * frame..(s + 1) * frame], |x| f32::from(x) / 255.0, image, f, block),
+                KeyValues::U8(v) => {
+                    average_blocks(&v[s * frame..(s + 1) * frame], |x| f32::from(x) / 255.0, image, f, block)
+                }
                 KeyValues::F32(v) => average_blocks(&v[s * frame..(s + 1) * frame], |x| x, image, f, block),
             }
         }
