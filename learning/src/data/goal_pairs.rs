@@ -48,7 +48,7 @@ impl GoalPairSampler {
 
     /// Whether there are none (never: [`GoalPairSampler::new`] refuses that).
     pub fn is_empty(&self) -> bool {
-        self.order.len() == 0
+        self.order.is_empty()
     }
 
     /// The next `batch` pairs (reshuffled at each epoch's end).

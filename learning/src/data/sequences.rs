@@ -82,7 +82,7 @@ impl SequenceSampler {
 
     /// Whether there are none (never: [`SequenceSampler::new`] refuses that).
     pub fn is_empty(&self) -> bool {
-        self.order.len() == 0
+        self.order.is_empty()
     }
 
     /// The next `batch` windows (reshuffled at each epoch's end).

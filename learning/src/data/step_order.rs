@@ -53,6 +53,11 @@ impl StepOrder {
         self.steps.len()
     }
 
+    /// Whether there are none (never: [`StepOrder::new`] refuses that).
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
     /// The next `n` steps.
     pub fn take(&mut self, n: usize) -> Vec<(usize, u64)> {
         let mut picked = Vec::with_capacity(n);
