@@ -336,8 +336,9 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     // Scored as rollouts are: every t > H against t - H.
     let scores = score_episodes(&detector, &DatasetCache::open(&probe).expect("open"), 32).expect("score");
     assert_eq!(scores[0].file, "a-held-out.mcap");
-    assert_eq!(scores[0].errors.iter().map(|e| e.0).collect::<Vec<_>>(), (6..80).collect::<Vec<_>>());
-    let (held_out, perturbed) = (scores[0].mean(), scores[1].mean());
+    let r = ErrorSignal::Reconstruction;
+    assert_eq!(scores[0].values(r).iter().map(|e| e.0).collect::<Vec<_>>(), (6..80).collect::<Vec<_>>());
+    let (held_out, perturbed) = (scores[0].mean(r), scores[1].mean(r));
     // Measured: 0.023 and 0.047.
     assert!(perturbed > 1.5 * held_out, "held-out expert {held_out}, perturbed {perturbed}");
 

@@ -5,34 +5,42 @@
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
+use super::intervention::ErrorSignal;
+use super::supervised_rollout::StepSignals;
 use crate::data::{Batch, DatasetCache};
 use crate::model::{Cvae, detector_states};
 
-/// One episode's reconstruction errors.
+/// One episode's detector signals (the policy's are absent: no policy acted).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeScore {
     /// The episode's file.
     pub file: String,
     /// Whether it succeeded.
     pub success: bool,
-    /// `(t, error)` for every t > H.
-    pub errors: Vec<(u32, f64)>,
+    /// The signals of every step t > H.
+    pub signals: Vec<StepSignals>,
 }
 
 impl EpisodeScore {
-    /// The mean error.
-    pub fn mean(&self) -> f64 {
-        self.errors.iter().map(|e| e.1).sum::<f64>() / self.errors.len().max(1) as f64
+    /// `(t, value)` of `signal` at every scored step.
+    pub fn values(&self, signal: ErrorSignal) -> Vec<(u32, f64)> {
+        self.signals.iter().filter_map(|s| Some((s.step, s.value(signal)?))).collect()
     }
 
-    /// The largest error.
-    pub fn max(&self) -> f64 {
-        self.errors.iter().map(|e| e.1).fold(0.0, f64::max)
+    /// The mean of `signal`.
+    pub fn mean(&self, signal: ErrorSignal) -> f64 {
+        let v = self.values(signal);
+        v.iter().map(|e| e.1).sum::<f64>() / v.len().max(1) as f64
     }
 
-    /// The first step whose error is above `threshold`.
-    pub fn first_above(&self, threshold: f64) -> Option<u32> {
-        self.errors.iter().find(|e| e.1.is_nan() || e.1 > threshold).map(|e| e.0)
+    /// The largest value of `signal`.
+    pub fn max(&self, signal: ErrorSignal) -> f64 {
+        self.values(signal).iter().map(|e| e.1).fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// The first step at which `signal` is above `threshold`.
+    pub fn first_above(&self, signal: ErrorSignal, threshold: f64) -> Option<u32> {
+        self.values(signal).into_iter().find(|e| e.1.is_nan() || e.1 > threshold).map(|e| e.0)
     }
 }
 
@@ -44,7 +52,7 @@ pub fn score_episodes(detector: &Cvae, cache: &DatasetCache, batch: usize) -> an
     let keys: Vec<_> = config.state.images.iter().map(|i| cache.key(&i.name).cloned()).collect::<Result<_, _>>()?;
     let mut scores = Vec::new();
     for (e, episode) in cache.header().episodes.iter().enumerate() {
-        let mut errors = Vec::new();
+        let mut signals = Vec::new();
         let steps: Vec<u64> = (horizon + 1..episode.steps).collect();
         for chunk in steps.chunks(batch.max(1)) {
             let read = |offset: u64| -> anyhow::Result<Batch> {
@@ -62,10 +70,24 @@ pub fn score_episodes(detector: &Cvae, cache: &DatasetCache, batch: usize) -> an
             let n = chunk.len();
             let states = detector_states(&config.state, n, |k| past.get(k), &Device::Cpu)?;
             let goals = detector_states(&config.state, n, |k| now.get(k), &Device::Cpu)?;
-            let reconstruction = detector.signals(&states, &goals)?.reconstruction.to_vec1::<f32>()?;
-            errors.extend(chunk.iter().zip(reconstruction).map(|(&t, r)| (t as u32, f64::from(r))));
+            let s = detector.signals(&states, &goals)?;
+            let column = |t: &candle_core::Tensor| -> candle_core::Result<Vec<f64>> {
+                Ok(t.to_vec1::<f32>()?.into_iter().map(f64::from).collect())
+            };
+            let (r, kl, mean, max) =
+                (column(&s.reconstruction)?, column(&s.kl)?, column(&s.variance_mean)?, column(&s.variance_max)?);
+            for (i, &t) in chunk.iter().enumerate() {
+                signals.push(StepSignals {
+                    step: t as u32,
+                    reconstruction: r[i],
+                    kl: kl[i],
+                    variance_mean: mean[i],
+                    variance_max: max[i],
+                    policy_nll: None,
+                });
+            }
         }
-        scores.push(EpisodeScore { file: episode.file.clone(), success: episode.success, errors });
+        scores.push(EpisodeScore { file: episode.file.clone(), success: episode.success, signals });
     }
     Ok(scores)
 }

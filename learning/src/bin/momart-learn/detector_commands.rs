@@ -229,7 +229,8 @@ pub fn score(detector: &Path, dataset: &Path, threshold: f64, plots: Option<&Pat
     let cache = DatasetCache::open(&path)?;
     let start = Instant::now();
     let scores = score_episodes(&detector, &cache, 256)?;
-    let pairs: usize = scores.iter().map(|s| s.errors.len()).sum();
+    let pairs: usize = scores.iter().map(|s| s.signals.len()).sum();
+    let r = ErrorSignal::Reconstruction;
     println!("| episode | outcome | mean error | largest | first step above {threshold} |");
     println!("|---|---|---|---|---|");
     for s in &scores {
@@ -237,17 +238,17 @@ pub fn score(detector: &Path, dataset: &Path, threshold: f64, plots: Option<&Pat
             "| {} | {} | {:.4} | {:.4} | {} |",
             s.file,
             if s.success { "success" } else { "failure" },
-            s.mean(),
-            s.max(),
-            s.first_above(threshold).map_or_else(|| "-".to_owned(), |t| t.to_string())
+            s.mean(r),
+            s.max(r),
+            s.first_above(r, threshold).map_or_else(|| "-".to_owned(), |t| t.to_string())
         );
         if let Some(dir) = plots {
             std::fs::create_dir_all(dir)?;
             let name = s.file.trim_end_matches(".mcap");
-            write_signal_plot(&dir.join(format!("{name}.png")), name, "reconstruction", &s.errors, threshold)?;
+            write_signal_plot(&dir.join(format!("{name}.png")), name, r.name(), &s.values(r), threshold)?;
         }
     }
-    let fired = scores.iter().filter(|s| s.first_above(threshold).is_some()).count();
+    let fired = scores.iter().filter(|s| s.first_above(r, threshold).is_some()).count();
     println!(
         "{} episodes (detector of {}, epoch {}): {fired} go above {threshold}; {pairs} steps scored in {:.1} s ({:.2} ms/step)",
         scores.len(),
@@ -256,5 +257,15 @@ pub fn score(detector: &Path, dataset: &Path, threshold: f64, plots: Option<&Pat
         start.elapsed().as_secs_f64(),
         1e3 * start.elapsed().as_secs_f64() / pairs.max(1) as f64
     );
+    // Where each signal's threshold would start to fire on these episodes (for --compare).
+    let largest: Vec<String> = ErrorSignal::ALL
+        .iter()
+        .filter(|&&signal| signal != ErrorSignal::PolicyNll)
+        .map(|&signal| {
+            let max = scores.iter().map(|s| s.max(signal)).fold(f64::NEG_INFINITY, f64::max);
+            format!("{}={max:.6}", signal.name())
+        })
+        .collect();
+    println!("largest over these episodes: {}", largest.join(","));
     Ok(())
 }
