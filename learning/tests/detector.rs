@@ -8,8 +8,8 @@ mod common;
 use candle_core::{DType, Device, Tensor};
 use common::{check_gradients, fixture, max_abs_diff, tensor, values};
 use momart_learning::model::{
-    Cvae, DetectorConfig, DetectorStateConfig, DiagonalGaussian, GaussianMixture, Parameters, StateImage,
-    detector_states, kl_estimate,
+    Cvae, DetectorConfig, DetectorNetworkConfig, DetectorStateConfig, DiagonalGaussian, GaussianMixture, Parameters,
+    StateImage, detector_states, kl_estimate,
 };
 use momart_sim::dataset::KeyValues;
 
@@ -38,12 +38,14 @@ fn tiny_detector() -> DetectorConfig {
             downsample: 2,
         },
         horizon: 3,
-        latent_dim: 2,
-        prior_modes: 3,
-        encoder: vec![5],
-        decoder: vec![4],
-        prior: vec![4],
-        kl_weight: 0.1,
+        network: DetectorNetworkConfig {
+            latent_dim: 2,
+            prior_modes: 3,
+            encoder: vec![5],
+            decoder: vec![4],
+            prior: vec![4],
+            kl_weight: 0.1,
+        },
     }
 }
 

@@ -22,6 +22,15 @@ pub struct DetectorConfig {
     pub state: DetectorStateConfig,
     /// Steps between a state and its goal (H).
     pub horizon: usize,
+    /// The network's sizes.
+    pub network: DetectorNetworkConfig,
+}
+
+/// The sizes of the detector's networks (the paper's appendix table); also the `[model]` table
+/// of a detector training config.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorNetworkConfig {
     /// Width of z (paper: 16).
     pub latent_dim: usize,
     /// Components of the prior (paper: 10).
@@ -77,12 +86,13 @@ impl Cvae {
     /// A detector with weights under `vb` (`encoder`, `decoder`, `prior` and their `*_out`).
     pub fn new(config: &DetectorConfig, vb: VarBuilder<'_>) -> Result<Self> {
         config.state.check().map_err(candle_core::Error::msg)?;
-        let (dim, latent, modes) = (config.state.dim(), config.latent_dim, config.prior_modes);
-        let encoder = Mlp::new(2 * dim, &config.encoder, vb.pp("encoder"))?;
+        let n = &config.network;
+        let (dim, latent, modes) = (config.state.dim(), n.latent_dim, n.prior_modes);
+        let encoder = Mlp::new(2 * dim, &n.encoder, vb.pp("encoder"))?;
         let encoder_out = linear(encoder.out_dim(), 2 * latent, vb.pp("encoder_out"))?;
-        let decoder = Mlp::new(latent + dim, &config.decoder, vb.pp("decoder"))?;
+        let decoder = Mlp::new(latent + dim, &n.decoder, vb.pp("decoder"))?;
         let decoder_out = linear(decoder.out_dim(), dim, vb.pp("decoder_out"))?;
-        let prior = Mlp::new(dim, &config.prior, vb.pp("prior"))?;
+        let prior = Mlp::new(dim, &n.prior, vb.pp("prior"))?;
         let prior_out = linear(prior.out_dim(), modes * (2 * latent + 1), vb.pp("prior_out"))?;
         Ok(Self { config: config.clone(), encoder, encoder_out, decoder, decoder_out, prior, prior_out })
     }
@@ -95,14 +105,14 @@ impl Cvae {
     /// The posterior q(z | s_g, s) for `goal` and `state` `[n, dim]`.
     pub fn posterior(&self, goal: &Tensor, state: &Tensor) -> Result<DiagonalGaussian> {
         let out = self.encoder_out.forward(&self.encoder.forward(&Tensor::cat(&[goal, state], 1)?)?)?;
-        let latent = self.config.latent_dim;
+        let latent = self.config.network.latent_dim;
         Ok(DiagonalGaussian { mean: out.narrow(1, 0, latent)?, logvar: out.narrow(1, latent, latent)? })
     }
 
     /// The prior p(z | s).
     pub fn prior(&self, state: &Tensor) -> Result<GaussianMixture> {
         let n = state.dim(0)?;
-        let (latent, modes) = (self.config.latent_dim, self.config.prior_modes);
+        let (latent, modes) = (self.config.network.latent_dim, self.config.network.prior_modes);
         let out = self.prior_out.forward(&self.prior.forward(state)?)?;
         let params = modes * latent;
         Ok(GaussianMixture {
@@ -130,7 +140,7 @@ impl Cvae {
         let z = posterior.sample(noise)?;
         let reconstruction = (self.decode(&z, state)? - goal)?.sqr()?.mean_all()?;
         let kl = kl_estimate(&posterior, &self.prior(state)?, &z)?.mean_all()?;
-        let total = (&reconstruction + (&kl * self.config.kl_weight)?)?;
+        let total = (&reconstruction + (&kl * self.config.network.kl_weight)?)?;
         Ok(CvaeLoss { total, reconstruction, kl })
     }
 

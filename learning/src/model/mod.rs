@@ -18,7 +18,7 @@ mod scan_encoder;
 mod tiered_rnn;
 
 pub use conv::{Conv, ConvGeometry};
-pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorSignals};
+pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorNetworkConfig, DetectorSignals};
 pub use detector_state::{DetectorStateConfig, StateImage, detector_states};
 pub use gmm::{Gmm, GmmConfig, GmmHead, softplus};
 pub use image_encoder::{ImageEncoder, ImageEncoderConfig, ImageTrunk, spatial_softmax};

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::train_config::{CheckpointConfig, Preset, from_folder_of, over_preset};
+use crate::model::DetectorNetworkConfig;
 
 /// A detector training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -26,7 +27,7 @@ pub struct DetectorTrainConfig {
     /// What is read.
     pub data: DetectorDataConfig,
     /// The network.
-    pub model: DetectorModelConfig,
+    pub model: DetectorNetworkConfig,
     /// The optimiser.
     pub optim: DetectorOptimConfig,
     /// Checkpoints.
@@ -49,24 +50,6 @@ pub struct DetectorDataConfig {
     pub valid_every: usize,
     /// Validation batches per epoch.
     pub valid_batches: usize,
-}
-
-/// The detector's sizes (the paper's appendix table).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DetectorModelConfig {
-    /// Width of z.
-    pub latent_dim: usize,
-    /// Components of the prior.
-    pub prior_modes: usize,
-    /// Encoder MLP widths.
-    pub encoder: Vec<usize>,
-    /// Decoder MLP widths.
-    pub decoder: Vec<usize>,
-    /// Prior MLP widths.
-    pub prior: Vec<usize>,
-    /// Weight of the KL term.
-    pub kl_weight: f64,
 }
 
 /// The optimiser and the length of training.
@@ -100,7 +83,7 @@ impl DetectorTrainConfig {
                 valid_every: 10,
                 valid_batches: 10,
             },
-            model: DetectorModelConfig {
+            model: DetectorNetworkConfig {
                 latent_dim: 16,
                 prior_modes: 10,
                 encoder: vec![300, 400],

@@ -18,7 +18,7 @@ use super::checkpoint::{
 };
 use super::detector_config::DetectorTrainConfig;
 use super::plots::write_detector_plots;
-use super::run_folder::{EpochRecord, MetricsLog, drop_later_best, epoch_bar, epoch_seed, start_run};
+use super::run_folder::{EpochRecord, RunStart, begin_epochs, epoch_bar, epoch_seed, start_run};
 use super::trainer::{TrainProgress, prepare_cache};
 use crate::data::{DatasetCache, GoalPairSampler, GoalPairs, split_by_episode};
 use crate::model::{Cvae, DetectorConfig, DetectorStateConfig, Parameters, StateImage, detector_states};
@@ -75,17 +75,7 @@ pub fn detector_config(config: &DetectorTrainConfig, cache: &DatasetCache) -> an
     }
     let state = DetectorStateConfig { images, downsample: config.data.downsample };
     state.check().map_err(anyhow::Error::msg)?;
-    let m = &config.model;
-    Ok(DetectorConfig {
-        state,
-        horizon: config.data.horizon,
-        latent_dim: m.latent_dim,
-        prior_modes: m.prior_modes,
-        encoder: m.encoder.clone(),
-        decoder: m.decoder.clone(),
-        prior: m.prior.clone(),
-        kl_weight: m.kl_weight,
-    })
+    Ok(DetectorConfig { state, horizon: config.data.horizon, network: config.model.clone() })
 }
 
 /// The state and goal tensors `[batch, dim]` of a batch of pairs.
@@ -142,11 +132,8 @@ pub fn train_detector(
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
     let config_toml = config.to_toml()?;
 
-    let mut metrics: Vec<DetectorEpochMetrics> = Vec::new();
-    let mut start_epoch = 1;
-    if resume && let Some(&last) = saved.last() {
-        let dir = epoch_dir(out, last);
-        let info = read_detector_info(&dir)?;
+    let same_run = |dir: &Path| -> anyhow::Result<()> {
+        let info = read_detector_info(dir)?;
         anyhow::ensure!(
             info.detector == detector_config,
             "{} was trained with another detector or data; resume with the config it was started with",
@@ -162,21 +149,21 @@ pub fn train_detector(
             dir.display(),
             info.train_config
         );
-        drop_later_best(out, last, |d| read_detector_info(d).ok().map(|i| i.epoch))?;
-        params.load(&dir.join("model.safetensors"))?;
-        adam.load(&dir.join("optimizer.safetensors"))?;
-        start_epoch = last + 1;
-        metrics = MetricsLog::read(out, last, &mut |m| on_note(m))?;
-        on_note(&format!("resuming after epoch {last} from {}", dir.display()));
-    }
-    if start_epoch == 1
-        && let Some(dir) = &init
-    {
-        params.load(&dir.join("model.safetensors"))?;
-        on_note(&format!("fine-tuning {}", dir.display()));
-    }
-    let mut log = MetricsLog::create(out, &metrics)?;
-    std::fs::write(out.join("config.toml"), &config_toml)?;
+        Ok(())
+    };
+    let epoch_of = |d: &Path| read_detector_info(d).ok().map(|i| i.epoch);
+    let RunStart { first_epoch: start_epoch, mut metrics, mut log } = begin_epochs(
+        out,
+        &saved,
+        resume,
+        init.as_deref(),
+        &params,
+        &mut adam,
+        &config_toml,
+        same_run,
+        epoch_of,
+        &mut |m| on_note(m),
+    )?;
 
     let (train_episodes, valid_episodes) = split_by_episode(&cache, config.data.valid_every, config.seed);
     let keys: Vec<&str> = config.data.images.iter().map(String::as_str).collect();
@@ -189,7 +176,7 @@ pub fn train_detector(
     };
     let mut best_error = metrics.iter().map(reconstruction_score).fold(f64::INFINITY, f64::min);
     let run_start = Instant::now();
-    let (batch, latent) = (config.data.batch, detector_config.latent_dim);
+    let (batch, latent) = (config.data.batch, detector_config.network.latent_dim);
     for epoch in start_epoch..=config.optim.epochs {
         train_pairs.reseed(epoch_seed(config.seed, epoch, 1));
         let mut noise_rng = ChaCha8Rng::seed_from_u64(epoch_seed(config.seed, epoch, 5));

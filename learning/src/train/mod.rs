@@ -15,7 +15,7 @@ pub use checkpoint::{
     CheckpointInfo, DetectorCheckpointInfo, best_dir, checkpoint_dir, epoch_dir, load_detector, load_policy,
     read_checkpoint_info, read_detector_info, save_checkpoint, saved_epochs,
 };
-pub use detector_config::{DetectorDataConfig, DetectorModelConfig, DetectorOptimConfig, DetectorTrainConfig};
+pub use detector_config::{DetectorDataConfig, DetectorOptimConfig, DetectorTrainConfig};
 pub use detector_trainer::{
     DetectorEpochMetrics, DetectorSummary, detector_config, open_detector, pair_tensors, quantile, train_detector,
 };

@@ -91,17 +91,27 @@ fn plot(path: &Path, title: &str, axes: &Axes<'_>, lines: &[Line<'_>]) -> anyhow
     Ok(())
 }
 
+/// The training line and, when any epoch has one, the validation line of `(epoch, training,
+/// validation)` figures.
+fn training_and_validation(epochs: impl Iterator<Item = (usize, f64, Option<f64>)>) -> Vec<Line<'static>> {
+    let (mut train, mut valid) = (Vec::new(), Vec::new());
+    for (epoch, t, v) in epochs {
+        train.push((epoch as f64, t));
+        valid.extend(v.map(|v| (epoch as f64, v)));
+    }
+    let mut lines = vec![Line { label: "training", color: BLUE, points: train, dots: true }];
+    if !valid.is_empty() {
+        lines.push(Line { label: "validation", color: RED, points: valid, dots: true });
+    }
+    lines
+}
+
 /// Writes `loss.png` and, once an evaluation has run, `success.png` into `out`.
 pub fn write_plots(out: &Path, metrics: &[EpochMetrics]) -> anyhow::Result<()> {
     if metrics.is_empty() {
         return Ok(());
     }
-    let train = metrics.iter().map(|m| (m.epoch as f64, m.train_loss)).collect();
-    let valid: Vec<_> = metrics.iter().filter_map(|m| Some((m.epoch as f64, m.valid_loss?))).collect();
-    let mut lines = vec![Line { label: "training", color: BLUE, points: train, dots: true }];
-    if !valid.is_empty() {
-        lines.push(Line { label: "validation", color: RED, points: valid, dots: true });
-    }
+    let lines = training_and_validation(metrics.iter().map(|m| (m.epoch, m.train_loss, m.valid_loss)));
     let axes = Axes { x: "epoch", y: "loss", y_range: None };
     plot(&out.join("loss.png"), "Loss (negative log-likelihood)", &axes, &lines)?;
     let success: Vec<_> = metrics.iter().filter_map(|m| Some((m.epoch as f64, 100.0 * m.success_rate?))).collect();
@@ -119,12 +129,8 @@ pub fn write_detector_plots(out: &Path, metrics: &[DetectorEpochMetrics]) -> any
     if metrics.is_empty() {
         return Ok(());
     }
-    let train = metrics.iter().map(|m| (m.epoch as f64, m.train_reconstruction)).collect();
-    let valid: Vec<_> = metrics.iter().filter_map(|m| Some((m.epoch as f64, m.valid_reconstruction?))).collect();
-    let mut lines = vec![Line { label: "training", color: BLUE, points: train, dots: true }];
-    if !valid.is_empty() {
-        lines.push(Line { label: "validation", color: RED, points: valid, dots: true });
-    }
+    let lines =
+        training_and_validation(metrics.iter().map(|m| (m.epoch, m.train_reconstruction, m.valid_reconstruction)));
     let axes = Axes { x: "epoch", y: "mean squared error", y_range: None };
     plot(&out.join("loss.png"), "Detector reconstruction error", &axes, &lines)
 }

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use super::checkpoint::{best_dir, saved_epochs};
+use super::adam::Adam;
+use super::checkpoint::{best_dir, epoch_dir, saved_epochs};
+use crate::model::Parameters;
 
 /// The saved epochs of `out`; without `resume`, refuses an `out` that holds any.
 pub fn start_run(out: &Path, resume: bool) -> anyhow::Result<Vec<usize>> {
@@ -76,9 +78,56 @@ impl MetricsLog {
     }
 }
 
+/// Where a run's epochs begin: after the last saved one when resuming, else at 1.
+pub struct RunStart<M> {
+    /// The first epoch to train.
+    pub first_epoch: usize,
+    /// The metrics of the epochs before it.
+    pub metrics: Vec<M>,
+    /// The metrics log, holding exactly those epochs.
+    pub log: MetricsLog,
+}
+
+/// What both trainers do before their first epoch. Resuming (`resume` and `saved` epochs):
+/// `same_run(dir)` checks that the last checkpoint folder was this run's, then its weights and
+/// Adam's moments are loaded, a best checkpoint of discarded epochs is dropped (`epoch_of` reads
+/// a folder's epoch) and the metrics of the kept epochs are read. Starting afresh with `init`:
+/// that checkpoint's weights are loaded. Then the log and `config.toml` are (re)written.
+#[allow(clippy::too_many_arguments)]
+pub fn begin_epochs<M: EpochRecord>(
+    out: &Path,
+    saved: &[usize],
+    resume: bool,
+    init: Option<&Path>,
+    params: &Parameters,
+    adam: &mut Adam,
+    config_toml: &str,
+    same_run: impl FnOnce(&Path) -> anyhow::Result<()>,
+    epoch_of: impl Fn(&Path) -> Option<usize>,
+    on_note: &mut dyn FnMut(&str),
+) -> anyhow::Result<RunStart<M>> {
+    let (mut first_epoch, mut metrics) = (1, Vec::new());
+    if resume && let Some(&last) = saved.last() {
+        let dir = epoch_dir(out, last);
+        same_run(&dir)?;
+        drop_later_best(out, last, epoch_of)?;
+        params.load(&dir.join("model.safetensors"))?;
+        adam.load(&dir.join("optimizer.safetensors"))?;
+        first_epoch = last + 1;
+        metrics = MetricsLog::read(out, last, on_note)?;
+        on_note(&format!("resuming after epoch {last} from {}", dir.display()));
+    } else if let Some(dir) = init {
+        params.load(&dir.join("model.safetensors"))?;
+        on_note(&format!("fine-tuning {}", dir.display()));
+    }
+    let log = MetricsLog::create(out, &metrics)?;
+    std::fs::write(out.join("config.toml"), config_toml)?;
+    Ok(RunStart { first_epoch, metrics, log })
+}
+
 /// Removes the best checkpoint when it is of an epoch after `last`: it belongs to the epochs a
 /// resume from `last` discards. `epoch_of` reads a checkpoint folder's epoch.
-pub fn drop_later_best(out: &Path, last: usize, epoch_of: impl Fn(&Path) -> Option<usize>) -> anyhow::Result<()> {
+fn drop_later_best(out: &Path, last: usize, epoch_of: impl Fn(&Path) -> Option<usize>) -> anyhow::Result<()> {
     let best = best_dir(out);
     if epoch_of(&best).is_some_and(|e| e > last) {
         std::fs::remove_dir_all(&best)?;

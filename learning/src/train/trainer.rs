@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::adam::Adam;
 use super::checkpoint::{CheckpointInfo, best_dir, epoch_dir, load_policy, save_checkpoint};
 use super::plots::write_plots;
-use super::run_folder::{EpochRecord, MetricsLog, drop_later_best, epoch_bar, epoch_seed, start_run};
+use super::run_folder::{EpochRecord, RunStart, begin_epochs, epoch_bar, epoch_seed, start_run};
 use super::train_config::TrainConfig;
 use crate::data::{Batch, CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
 use crate::eval::{RolloutSettings, default_jobs, evaluate, rollout_dir};
@@ -211,11 +211,8 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
     let config_toml = config.to_toml()?;
 
-    let mut metrics: Vec<EpochMetrics> = Vec::new();
-    let mut start_epoch = 1;
-    if resume && let Some(&last) = saved.last() {
-        let dir = epoch_dir(out, last);
-        let info = super::checkpoint::read_checkpoint_info(&dir)?;
+    let same_run = |dir: &Path| -> anyhow::Result<()> {
+        let info = super::checkpoint::read_checkpoint_info(dir)?;
         anyhow::ensure!(
             info.policy == policy_config,
             "{} was trained with another model or data; resume with the config it was started with",
@@ -234,21 +231,21 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             dir.display(),
             info.train_config
         );
-        drop_later_best(out, last, |d| super::checkpoint::read_checkpoint_info(d).ok().map(|b| b.epoch))?;
-        params.load(&dir.join("model.safetensors"))?;
-        adam.load(&dir.join("optimizer.safetensors"))?;
-        start_epoch = last + 1;
-        metrics = MetricsLog::read(out, last, &mut |m| on_note(m))?;
-        on_note(&format!("resuming after epoch {last} from {}", dir.display()));
-    }
-    if start_epoch == 1
-        && let Some(dir) = &init
-    {
-        params.load(&dir.join("model.safetensors"))?;
-        on_note(&format!("fine-tuning {}", dir.display()));
-    }
-    let mut log = MetricsLog::create(out, &metrics)?;
-    std::fs::write(out.join("config.toml"), &config_toml)?;
+        Ok(())
+    };
+    let epoch_of = |d: &Path| super::checkpoint::read_checkpoint_info(d).ok().map(|b| b.epoch);
+    let RunStart { first_epoch: start_epoch, mut metrics, mut log } = begin_epochs(
+        out,
+        &saved,
+        resume,
+        init.as_deref(),
+        &params,
+        &mut adam,
+        &config_toml,
+        same_run,
+        epoch_of,
+        &mut |m| on_note(m),
+    )?;
 
     let (train_episodes, valid_episodes) = split_by_episode(&cache, config.data.valid_every, config.seed);
     let mut keys: Vec<&str> = vec!["actions"];
