@@ -43,6 +43,17 @@ fn the_convolution_matches_candles_where_candle_works_and_its_gradients_match_fi
     check_gradients(&vars, 12, || {
         conv.forward(x.as_tensor()).expect("forward").sqr().expect("sqr").sum_all().expect("sum")
     });
+    // An input that needs no gradient (the images) gets none, and the weights' are the same.
+    let plain = x.as_tensor().detach();
+    let loss = |input: &Tensor| conv.forward(input).expect("forward").sqr().expect("sqr").sum_all().expect("sum");
+    let (with_input, without_input) =
+        (loss(x.as_tensor()).backward().expect("bwd"), loss(&plain).backward().expect("bwd"));
+    assert!(without_input.get(&plain).is_none());
+    assert!(with_input.get(x.as_tensor()).is_some());
+    for (name, var) in vars.iter().filter(|(n, _)| n.starts_with("odd")) {
+        let (a, b) = (with_input.get(var.as_tensor()).expect(name), without_input.get(var.as_tensor()).expect(name));
+        assert_eq!(values(a), values(b), "{name}");
+    }
     // A 1-D convolution (the scan encoder's) as a 1 x k kernel.
     let g = ConvGeometry { kernel: (1, 8), stride: (1, 4), padding: (0, 0) };
     let conv1d = Conv::new(1, 4, g, true, false, params.var_builder().pp("scan")).expect("conv");

@@ -179,57 +179,106 @@ fn transpose<T: Copy>(data: &[T], rows: usize, cols: usize, out: &mut [T]) {
     }
 }
 
-/// The gradients of `x` and `weight` given the output's, `grad`: `dW += dout x cols^T` and
+/// The gradients of one call.
+struct Gradients<T> {
+    /// `None` when nothing needs it (the first layer's input images).
+    x: Option<Vec<T>>,
+    weight: Vec<T>,
+    bias: Vec<T>,
+}
+
+/// Per-thread sums and scratch buffers of [`backward`].
+struct BackwardScratch<T> {
+    dw_t: Vec<T>,
+    db: Vec<T>,
+    cols: Vec<T>,
+    dcols: Vec<T>,
+    grad: Vec<T>,
+    grad_t: Vec<T>,
+}
+
+/// The gradients given the output's, `grad` (and the output `relu_out` when a ReLU followed):
+/// per image, the ReLU's mask and the bias sums in one pass, `dW += dout x cols^T` and
 /// `dcols^T = dout^T x W`. Only the small `dout` of each image is transposed, not its columns.
+/// (candle's `sum((0, 2, 3))` for the bias and the mask as three tensor ops took 15% of a step.)
 fn backward<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
     grad: &[T],
+    relu_out: Option<&[T]>,
+    need_dx: bool,
     g: &ConvGeometry,
     d: &Dims,
-) -> (Vec<T>, Vec<T>) {
+) -> Gradients<T> {
     let (rows, plane, o) = (d.rows(g), d.plane(), d.out_channels);
+    let images = x.len() / d.image();
     // The weight transposed (`[rows, o]` row-major), read as the column-major `o x rows` W.
     let mut weight_t = vec![T::zero(); weight.len()];
     transpose(weight, o, rows, &mut weight_t);
     let w = view(&weight_t, o, rows);
-    let mut dx = vec![T::zero(); x.len()];
+    let zeros = |n| vec![T::zero(); n];
+    let scratch = || BackwardScratch {
+        dw_t: zeros(o * rows),
+        db: zeros(o),
+        cols: zeros(rows * plane),
+        dcols: if need_dx { zeros(rows * plane) } else { Vec::new() },
+        grad: zeros(o * plane),
+        grad_t: zeros(o * plane),
+    };
     // dW accumulates column-major (`[rows, o]` row-major), transposed once at the end.
-    let dw_t = dx
-        .par_chunks_mut(d.image())
-        .zip(x.par_chunks(d.image()))
-        .zip(grad.par_chunks(o * plane))
-        .with_min_len(per_thread(x.len() / d.image()))
-        .fold(
-            || {
-                let zeros = |n| vec![T::zero(); n];
-                (zeros(o * rows), zeros(rows * plane), zeros(rows * plane), zeros(o * plane))
-            },
-            |(mut dw_t, mut cols, mut dcols, mut grad_t), ((dx, image), grad)| {
-                im2col(image, &mut cols, g, d);
-                transpose(grad, o, plane, &mut grad_t);
-                view_mut(&mut dw_t, o, rows).gemm(
-                    T::one(),
-                    &view(&grad_t, o, plane),
-                    &view(&cols, plane, rows),
-                    T::one(),
-                );
-                view_mut(&mut dcols, plane, rows).gemm(T::one(), &view(grad, plane, o), &w, T::zero());
-                col2im(&dcols, dx, g, d);
-                (dw_t, cols, dcols, grad_t)
-            },
-        )
-        .map(|(dw_t, _, _, _)| dw_t)
-        .reduce(
-            || vec![T::zero(); o * rows],
-            |mut a, b| {
-                a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
-                a
-            },
+    let step = |mut s: BackwardScratch<T>, (i, dx): (usize, Option<&mut [T]>)| {
+        let out_grad = &grad[i * o * plane..(i + 1) * o * plane];
+        match relu_out {
+            Some(out) => {
+                let out = &out[i * o * plane..(i + 1) * o * plane];
+                for ((m, &g), &y) in s.grad.iter_mut().zip(out_grad).zip(out) {
+                    *m = if y > T::zero() { g } else { T::zero() };
+                }
+            }
+            None => s.grad.copy_from_slice(out_grad),
+        }
+        for (b, channel) in s.db.iter_mut().zip(s.grad.chunks_exact(plane)) {
+            *b += channel.iter().fold(T::zero(), |acc, &v| acc + v);
+        }
+        im2col(&x[i * d.image()..(i + 1) * d.image()], &mut s.cols, g, d);
+        transpose(&s.grad, o, plane, &mut s.grad_t);
+        view_mut(&mut s.dw_t, o, rows).gemm(
+            T::one(),
+            &view(&s.grad_t, o, plane),
+            &view(&s.cols, plane, rows),
+            T::one(),
         );
-    let mut dw = vec![T::zero(); dw_t.len()];
-    transpose(&dw_t, rows, o, &mut dw);
-    (dx, dw)
+        if let Some(dx) = dx {
+            view_mut(&mut s.dcols, plane, rows).gemm(T::one(), &view(&s.grad, plane, o), &w, T::zero());
+            col2im(&s.dcols, dx, g, d);
+        }
+        s
+    };
+    let sum = |mut a: BackwardScratch<T>, b: BackwardScratch<T>| {
+        a.dw_t.iter_mut().zip(b.dw_t).for_each(|(a, b)| *a += b);
+        a.db.iter_mut().zip(b.db).for_each(|(a, b)| *a += b);
+        a
+    };
+    let min_len = per_thread(images);
+    let mut dx = if need_dx { Some(zeros(x.len())) } else { None };
+    let totals = match dx.as_mut() {
+        Some(dx) => dx
+            .par_chunks_mut(d.image())
+            .enumerate()
+            .map(|(i, dx)| (i, Some(dx)))
+            .with_min_len(min_len)
+            .fold(scratch, step)
+            .reduce(scratch, sum),
+        None => (0..images)
+            .into_par_iter()
+            .map(|i| (i, None))
+            .with_min_len(min_len)
+            .fold(scratch, step)
+            .reduce(scratch, sum),
+    };
+    let mut dw = zeros(totals.dw_t.len());
+    transpose(&totals.dw_t, rows, o, &mut dw);
+    Gradients { x: dx, weight: dw, bias: totals.db }
 }
 
 /// `conv(x [n, c, h, w], weight [o, c*kh*kw]) + bias [o]` → `[n, o, oh, ow]`, optionally
@@ -261,14 +310,6 @@ fn contiguous<'a, T: WithDType>(values: &'a [T], layout: &Layout) -> Result<&'a 
         Some((start, end)) => Ok(&values[start..end]),
         None => candle_core::bail!("the convolution needs contiguous inputs"),
     }
-}
-
-/// A contiguous CPU tensor's values.
-fn cpu_values<T: WithDType>(t: &Tensor, f: impl FnOnce(&[T]) -> Result<Tensor>) -> Result<Tensor> {
-    let t = t.contiguous()?;
-    let (storage, layout) = t.storage_and_layout();
-    let Storage::Cpu(cpu) = &*storage else { candle_core::bail!("the im2col convolution runs on the CPU") };
-    f(contiguous(cpu.as_slice::<T>()?, layout)?)
 }
 
 impl CustomOp3 for Conv2dOp {
@@ -305,42 +346,58 @@ impl CustomOp3 for Conv2dOp {
         &self,
         x: &Tensor,
         weight: &Tensor,
-        _bias: &Tensor,
+        bias: &Tensor,
         res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let d = self.dims(x.shape(), weight.shape())?;
-        let grad = if self.relu { (grad * res.gt(0.0)?.to_dtype(grad.dtype())?)? } else { grad.clone() };
-        let db = grad.sum((0, 2, 3))?;
-        let (dx, dw) = match x.dtype() {
-            DType::F32 => grads::<f32>(x, weight, &grad, &self.geometry, &d)?,
-            DType::F64 => grads::<f64>(x, weight, &grad, &self.geometry, &d)?,
+        let relu_out = self.relu.then_some(res);
+        // An input that is no variable and comes from none (the images) needs no gradient.
+        let need_dx = x.track_op();
+        let grads = match x.dtype() {
+            DType::F32 => gradients::<f32>(x, weight, grad, relu_out, need_dx, &self.geometry, &d)?,
+            DType::F64 => gradients::<f64>(x, weight, grad, relu_out, need_dx, &self.geometry, &d)?,
             other => candle_core::bail!("the convolution supports f32 and f64, not {other:?}"),
         };
-        Ok((Some(dx), Some(dw), Some(db)))
+        let (dx, dw, db) = grads;
+        Ok((dx, Some(dw.reshape(weight.shape())?), Some(db.reshape(bias.shape())?)))
     }
 }
 
-/// The gradients of `x` and `weight`, on the CPU.
-fn grads<T: WithDType + nalgebra::RealField>(
+/// A contiguous CPU tensor's values, or `None` for no tensor.
+fn with_values<T: WithDType, R>(t: Option<&Tensor>, f: impl FnOnce(Option<&[T]>) -> Result<R>) -> Result<R> {
+    let Some(t) = t else { return f(None) };
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*storage else { candle_core::bail!("the im2col convolution runs on the CPU") };
+    f(Some(contiguous(cpu.as_slice::<T>()?, layout)?))
+}
+
+/// The gradients of `x` (when `need_dx`), `weight` and `bias`, on the CPU.
+fn gradients<T: WithDType + nalgebra::RealField>(
     x: &Tensor,
     weight: &Tensor,
     grad: &Tensor,
+    relu_out: Option<&Tensor>,
+    need_dx: bool,
     g: &ConvGeometry,
     d: &Dims,
-) -> Result<(Tensor, Tensor)> {
-    let mut dw_out = None;
-    let dx = cpu_values::<T>(x, |xv| {
-        cpu_values::<T>(weight, |wv| {
-            cpu_values::<T>(grad, |gv| {
-                let (dx, dw) = backward(xv, wv, gv, g, d);
-                dw_out = Some(Tensor::from_vec(dw, weight.shape(), weight.device())?);
-                Tensor::from_vec(dx, x.shape(), x.device())
+) -> Result<(Option<Tensor>, Tensor, Tensor)> {
+    let device = x.device();
+    with_values::<T, _>(Some(x), |xv| {
+        with_values::<T, _>(Some(weight), |wv| {
+            with_values::<T, _>(Some(grad), |gv| {
+                with_values::<T, _>(relu_out, |rv| {
+                    let (xv, wv, gv) = (xv.unwrap_or_default(), wv.unwrap_or_default(), gv.unwrap_or_default());
+                    let grads = backward(xv, wv, gv, rv, need_dx, g, d);
+                    let dx = grads.x.map(|dx| Tensor::from_vec(dx, x.shape(), device)).transpose()?;
+                    let dw = Tensor::from_vec(grads.weight, wv.len(), device)?;
+                    let db = Tensor::from_vec(grads.bias, d.out_channels, device)?;
+                    Ok((dx, dw, db))
+                })
             })
         })
-    })?;
-    let Some(dw) = dw_out else { candle_core::bail!("no weight gradient") };
-    Ok((dx, dw))
+    })
 }
 
 /// A 2-D convolution layer with PyTorch's weight layout and names (`weight` `[out, in, kh, kw]`,
