@@ -72,16 +72,18 @@ fn valid_range(size: usize, out: usize, stride: usize, k: usize, pad: usize) -> 
     lo..hi.max(lo)
 }
 
-/// For one kernel offset: the (column index, input index) pairs of the output positions that
-/// read inside the image (the valid ranges computed once, so the inner loop has no branches).
-fn for_each_tap(g: &ConvGeometry, d: &Dims, (ki, kj): (usize, usize), mut f: impl FnMut(usize, usize)) {
+/// For one kernel offset, each output row's run of positions that read inside the image: `f(out,
+/// input, len)` for the columns `out..out + len`, which read the input `input, input + stride, ...`
+/// (the valid ranges computed once, so the copies have no branches or bounds checks inside).
+fn for_each_run(g: &ConvGeometry, d: &Dims, (ki, kj): (usize, usize), mut f: impl FnMut(usize, usize, usize)) {
     let ((h, w), (oh, ow)) = (d.input, d.output);
     let xs = valid_range(w, ow, g.stride.1, kj, g.padding.1);
+    if xs.is_empty() {
+        return;
+    }
     for y in valid_range(h, oh, g.stride.0, ki, g.padding.0) {
         let iy = y * g.stride.0 + ki - g.padding.0;
-        for x in xs.clone() {
-            f(y * ow + x, iy * w + x * g.stride.1 + kj - g.padding.1);
-        }
+        f(y * ow + xs.start, iy * w + xs.start * g.stride.1 + kj - g.padding.1, xs.len());
     }
 }
 
@@ -90,14 +92,24 @@ fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims)
     let (kh, kw) = g.kernel;
     let plane = d.plane();
     let (h, w) = d.input;
-    cols.fill(T::zero());
+    let step = g.stride.1;
+    if g.padding != (0, 0) {
+        cols.fill(T::zero());
+    }
     for c in 0..d.channels {
         let channel = &image[c * h * w..(c + 1) * h * w];
         for ki in 0..kh {
             for kj in 0..kw {
                 let r = (c * kh + ki) * kw + kj;
                 let row = &mut cols[r * plane..(r + 1) * plane];
-                for_each_tap(g, d, (ki, kj), |o, i| row[o] = channel[i]);
+                for_each_run(g, d, (ki, kj), |o, i, len| {
+                    let out = &mut row[o..o + len];
+                    if step == 1 {
+                        out.copy_from_slice(&channel[i..i + len]);
+                    } else {
+                        out.iter_mut().zip(channel[i..].iter().step_by(step)).for_each(|(o, &v)| *o = v);
+                    }
+                });
             }
         }
     }
@@ -109,13 +121,17 @@ fn col2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims)
     let (kh, kw) = g.kernel;
     let plane = d.plane();
     let (h, w) = d.input;
+    let step = g.stride.1;
     for c in 0..d.channels {
         let channel = &mut image[c * h * w..(c + 1) * h * w];
         for ki in 0..kh {
             for kj in 0..kw {
                 let r = (c * kh + ki) * kw + kj;
                 let row = &cols[r * plane..(r + 1) * plane];
-                for_each_tap(g, d, (ki, kj), |o, i| channel[i] += row[o]);
+                for_each_run(g, d, (ki, kj), |o, i, len| {
+                    let input = channel[i..].iter_mut().step_by(step);
+                    input.zip(&row[o..o + len]).for_each(|(x, &v)| *x += v);
+                });
             }
         }
     }
