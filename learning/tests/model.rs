@@ -7,7 +7,7 @@ mod common;
 
 use candle_core::{DType, Device, Tensor, Var};
 use common::{check_gradients, fixture, max_abs_diff, tensor};
-use momart_learning::model::{Gmm, StackedLstm};
+use momart_learning::model::{Gmm, Parameters, StackedLstm};
 use serde_json::Value;
 
 #[test]
@@ -46,23 +46,21 @@ fn the_lstm_forward_pass_matches_an_independent_computation() {
     let f = fixture("lstm.json");
     let lstm = lstm_from_fixture(&f, DType::F64);
     let xs = tensor(&f["xs"], DType::F64);
-    let (outputs, state) =
-        lstm.forward_seq(&xs, &lstm.zero_state(xs.dim(0).expect("batch")).expect("zero")).expect("forward");
-    assert!(max_abs_diff(&outputs, &tensor(&f["outputs"], DType::F64)) < 1e-9);
+    // The whole window as one node (training on the CPU) and stepped layer by layer (other
+    // devices) both match.
+    for outputs in [lstm.forward_window(&xs).expect("window"), lstm.step_window(&xs).expect("stepped")] {
+        assert!(max_abs_diff(&outputs, &tensor(&f["outputs"], DType::F64)) < 1e-9);
+    }
+    // Step by step with the state carried (rollouts) reaches the final states.
+    let mut state = lstm.zero_state(3).expect("zero");
+    for t in 0..xs.dim(1).expect("steps") {
+        let (_, next) = lstm.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("squeeze"), &state).expect("step");
+        state = next;
+    }
     for (k, s) in state.iter().enumerate() {
         assert!(max_abs_diff(&s.h, &tensor(&f["final_h"][k], DType::F64)) < 1e-9, "layer {k} h");
         assert!(max_abs_diff(&s.c, &tensor(&f["final_c"][k], DType::F64)) < 1e-9, "layer {k} c");
     }
-    // Step by step gives the same as the whole sequence (rollouts carry the state).
-    let mut state = lstm.zero_state(3).expect("zero");
-    let mut last = None;
-    for t in 0..xs.dim(1).expect("steps") {
-        let (out, next) =
-            lstm.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("squeeze"), &state).expect("step");
-        state = next;
-        last = Some(out);
-    }
-    assert!(max_abs_diff(&last.expect("out"), &tensor(&f["final_h"][1], DType::F64)) < 1e-12);
 }
 
 /// Compares `d loss / d var` from backprop with central differences, for every element of `var`.
@@ -96,11 +94,22 @@ fn the_lstm_gradients_match_finite_differences() {
         Var::from_tensor(&tensor(&f["xs"], DType::F64).narrow(0, 0, 1).expect("one").narrow(1, 0, 3).expect("three"))
             .expect("var");
     let lstm = lstm_from_fixture(&f, DType::F64);
-    let loss = || {
-        let (out, _) = lstm.forward_seq(xs.as_tensor(), &lstm.zero_state(1).expect("zero")).expect("forward");
-        out.sqr().expect("sqr").sum_all().expect("sum")
-    };
+    let loss = || lstm.forward_window(xs.as_tensor()).expect("forward").sqr().expect("sqr").sum_all().expect("sum");
     check_gradient(&xs, loss);
+    // Every weight's gradient through the whole-window node equals candle's through the stepped
+    // layers, element for element.
+    let params = Parameters::seeded(4, DType::F64, &Device::Cpu);
+    let lstm = StackedLstm::new(3, 5, 2, params.var_builder()).expect("lstm");
+    let xs = Tensor::randn(0f64, 1.0, (2, 4, 3), &Device::Cpu).expect("xs");
+    let mix = Tensor::randn(0f64, 1.0, (2, 4, 5), &Device::Cpu).expect("mix");
+    let grads = |out: Tensor| (out * &mix).expect("mul").sum_all().expect("sum").backward().expect("backward");
+    let (fused, stepped) = (grads(lstm.forward_window(&xs).expect("w")), grads(lstm.step_window(&xs).expect("s")));
+    let vars = params.vars();
+    assert_eq!(vars.len(), 8);
+    for (name, var) in vars {
+        let (a, b) = (fused.get(&var).expect(&name), stepped.get(&var).expect(&name));
+        assert!(max_abs_diff(a, b) < 1e-12, "{name}");
+    }
 }
 
 #[test]

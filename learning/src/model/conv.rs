@@ -12,10 +12,11 @@
 //! layer uses candle's `conv2d` (cuDNN on CUDA).
 
 use candle_core::backend::BackendStorage as _;
-use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Storage, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
-use nalgebra::{DMatrixView, DMatrixViewMut};
 use rayon::prelude::*;
+
+use super::cpu_buffers::{contiguous, view, view_mut, with_values};
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -135,18 +136,6 @@ fn col2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims)
             }
         }
     }
-}
-
-// The products use nalgebra's column-major views with their standard strides: a row-major
-// `[r, c]` buffer is read as its transpose, a column-major `c x r` matrix. (Its small-matrix
-// path mishandles custom strides.)
-
-fn view<T: nalgebra::Scalar>(data: &[T], rows: usize, cols: usize) -> DMatrixView<'_, T> {
-    DMatrixView::from_slice(data, rows, cols)
-}
-
-fn view_mut<T: nalgebra::Scalar>(data: &mut [T], rows: usize, cols: usize) -> DMatrixViewMut<'_, T> {
-    DMatrixViewMut::from_slice(data, rows, cols)
 }
 
 /// Images per rayon task: one task per thread, so that each allocates its scratch buffers once.
@@ -320,14 +309,6 @@ impl Conv2dOp {
     }
 }
 
-/// The storage's values when contiguous (the layer makes its inputs so).
-fn contiguous<'a, T: WithDType>(values: &'a [T], layout: &Layout) -> Result<&'a [T]> {
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&values[start..end]),
-        None => candle_core::bail!("the convolution needs contiguous inputs"),
-    }
-}
-
 impl CustomOp3 for Conv2dOp {
     fn name(&self) -> &'static str {
         "im2col-conv2d"
@@ -378,15 +359,6 @@ impl CustomOp3 for Conv2dOp {
         let (dx, dw, db) = grads;
         Ok((dx, Some(dw.reshape(weight.shape())?), Some(db.reshape(bias.shape())?)))
     }
-}
-
-/// A contiguous CPU tensor's values, or `None` for no tensor.
-fn with_values<T: WithDType, R>(t: Option<&Tensor>, f: impl FnOnce(Option<&[T]>) -> Result<R>) -> Result<R> {
-    let Some(t) = t else { return f(None) };
-    let t = t.contiguous()?;
-    let (storage, layout) = t.storage_and_layout();
-    let Storage::Cpu(cpu) = &*storage else { candle_core::bail!("the im2col convolution runs on the CPU") };
-    f(Some(contiguous(cpu.as_slice::<T>()?, layout)?))
 }
 
 /// The gradients of `x` (when `need_dx`), `weight` and `bias`, on the CPU.

@@ -2,11 +2,13 @@
 //! head, the policies built from them, and the cVAE error detector.
 
 mod conv;
+mod cpu_buffers;
 mod cvae;
 mod detector_state;
 mod gmm;
 mod image_encoder;
 mod latent_mixture;
+mod lstm_sequence;
 mod mlp;
 mod observation_encoder;
 mod observation_tensors;

@@ -113,7 +113,7 @@ impl Policy {
         let features = features.reshape((batch, steps, features.dim(D::Minus1)?))?;
         let core = match &self.core {
             Core::Mlp => features,
-            Core::Rnn { lstm, .. } => lstm.forward_seq(&features, &lstm.zero_state(batch)?)?.0,
+            Core::Rnn { lstm, .. } => lstm.forward_window(&features)?,
             Core::Tiered(tiered) => tiered.forward_seq(&features)?,
         };
         self.head.forward(&self.actor.forward(&core)?)

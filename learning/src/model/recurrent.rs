@@ -1,14 +1,19 @@
 //! A stack of LSTM layers (PyTorch's layout and names: `weight_ih_l{k}`, gates input, forget,
 //! cell, output), run over sequences for training and step by step at rollout.
 
-use candle_core::{IndexOp as _, Result, Tensor};
+use candle_core::{DType, IndexOp as _, Result, Tensor};
 use candle_nn::VarBuilder;
 use candle_nn::rnn::{LSTM, LSTMConfig, LSTMState, RNN as _};
+
+use super::lstm_sequence::lstm_layer_sequence;
 
 /// A multi-layer LSTM.
 #[derive(Clone, Debug)]
 pub struct StackedLstm {
     layers: Vec<LSTM>,
+    /// Each layer's `(weight_ih, weight_hh, bias_ih, bias_hh)`: the same variables as `layers`
+    /// (whose fields are private), for the whole-window op.
+    weights: Vec<[Tensor; 4]>,
     hidden: usize,
 }
 
@@ -18,13 +23,20 @@ pub type LstmStates = Vec<LSTMState>;
 impl StackedLstm {
     /// `layers` LSTM layers of `hidden` units reading `in_dim` features.
     pub fn new(in_dim: usize, hidden: usize, layers: usize, vb: VarBuilder<'_>) -> Result<Self> {
-        let layers = (0..layers)
-            .map(|k| {
-                let config = LSTMConfig { layer_idx: k, ..LSTMConfig::default() };
-                candle_nn::lstm(if k == 0 { in_dim } else { hidden }, hidden, config, vb.clone())
-            })
-            .collect::<Result<_>>()?;
-        Ok(Self { layers, hidden })
+        let (mut lstms, mut weights) = (Vec::new(), Vec::new());
+        for k in 0..layers {
+            let config = LSTMConfig { layer_idx: k, ..LSTMConfig::default() };
+            let input = if k == 0 { in_dim } else { hidden };
+            lstms.push(candle_nn::lstm(input, hidden, config, vb.clone())?);
+            // Already made by `candle_nn::lstm`: these return the same variables.
+            weights.push([
+                vb.get((4 * hidden, input), &format!("weight_ih_l{k}"))?,
+                vb.get((4 * hidden, hidden), &format!("weight_hh_l{k}"))?,
+                vb.get(4 * hidden, &format!("bias_ih_l{k}"))?,
+                vb.get(4 * hidden, &format!("bias_hh_l{k}"))?,
+            ]);
+        }
+        Ok(Self { layers: lstms, weights, hidden })
     }
 
     /// Units per layer.
@@ -49,16 +61,30 @@ impl StackedLstm {
         Ok((input, next))
     }
 
-    /// A whole sequence `xs` `[batch, steps, in_dim]` → outputs `[batch, steps, hidden]`.
-    pub fn forward_seq(&self, xs: &Tensor, state: &[LSTMState]) -> Result<(Tensor, LstmStates)> {
-        let steps = xs.dim(1)?;
-        let mut state = state.to_vec();
+    /// A training window `xs` `[batch, steps, in_dim]` from the zero state → the top layer's
+    /// outputs `[batch, steps, hidden]`. On the CPU each layer is one node
+    /// ([`lstm_layer_sequence`]); elsewhere the layers are stepped.
+    pub fn forward_window(&self, xs: &Tensor) -> Result<Tensor> {
+        if xs.device().is_cpu() && matches!(xs.dtype(), DType::F32 | DType::F64) {
+            let mut input = xs.clone();
+            for [w_ih, w_hh, b_ih, b_hh] in &self.weights {
+                input = lstm_layer_sequence(&input, w_ih, w_hh, &(b_ih + b_hh)?)?;
+            }
+            return Ok(input);
+        }
+        self.step_window(xs)
+    }
+
+    /// [`StackedLstm::forward_window`] by stepping every layer (any device).
+    pub fn step_window(&self, xs: &Tensor) -> Result<Tensor> {
+        let (batch, steps, _) = xs.dims3()?;
+        let mut state = self.zero_state(batch)?;
         let mut outputs = Vec::with_capacity(steps);
         for t in 0..steps {
             let (out, next) = self.step(&xs.i((.., t))?, &state)?;
             outputs.push(out);
             state = next;
         }
-        Ok((Tensor::stack(&outputs, 1)?, state))
+        Tensor::stack(&outputs, 1)
     }
 }

@@ -1,0 +1,36 @@
+//! The custom CPU ops' plumbing (the convolution, the LSTM recurrence): a candle tensor read as a
+//! contiguous slice, and row-major buffers multiplied as nalgebra matrices.
+
+use candle_core::{Layout, Result, Storage, Tensor, WithDType};
+use nalgebra::{DMatrixView, DMatrixViewMut};
+
+// The products use nalgebra's column-major views with their standard strides: a row-major
+// `[r, c]` buffer is read as its transpose, a column-major `c x r` matrix. (Its small-matrix
+// path mishandles custom strides.)
+
+/// A row-major `[cols, rows]` buffer as the column-major `rows x cols` matrix.
+pub(crate) fn view<T: nalgebra::Scalar>(data: &[T], rows: usize, cols: usize) -> DMatrixView<'_, T> {
+    DMatrixView::from_slice(data, rows, cols)
+}
+
+/// [`view`], writable.
+pub(crate) fn view_mut<T: nalgebra::Scalar>(data: &mut [T], rows: usize, cols: usize) -> DMatrixViewMut<'_, T> {
+    DMatrixViewMut::from_slice(data, rows, cols)
+}
+
+/// A storage's values when contiguous (the ops make their inputs so).
+pub(crate) fn contiguous<'a, T: WithDType>(values: &'a [T], layout: &Layout) -> Result<&'a [T]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&values[start..end]),
+        None => candle_core::bail!("a custom CPU op needs contiguous inputs"),
+    }
+}
+
+/// A CPU tensor's values, made contiguous, or `None` for no tensor.
+pub(crate) fn with_values<T: WithDType, R>(t: Option<&Tensor>, f: impl FnOnce(Option<&[T]>) -> Result<R>) -> Result<R> {
+    let Some(t) = t else { return f(None) };
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*storage else { candle_core::bail!("a custom CPU op got a tensor on another device") };
+    f(Some(contiguous(cpu.as_slice::<T>()?, layout)?))
+}
