@@ -7,7 +7,11 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::backprop::GradStore;
-use candle_core::{Result, Tensor, Var};
+use candle_core::{DType, Result, Tensor, Var, WithDType};
+
+use rayon::prelude::*;
+
+use crate::model::with_values;
 
 /// The optimiser: one (first moment, second moment) per variable.
 #[derive(Debug)]
@@ -46,20 +50,28 @@ impl Adam {
         let t = self.step as i32;
         let correction1 = 1.0 - self.beta1.powi(t);
         let correction2 = 1.0 - self.beta2.powi(t);
+        let (b1, b2, eps, lr) = (self.beta1, self.beta2, self.eps, self.lr);
         for (_, var, m, v) in &self.vars {
             let Some(g) = grads.get(var) else { continue };
-            let next_m = ((m.as_tensor() * self.beta1)? + (g * (1.0 - self.beta1))?)?;
-            let next_v = ((v.as_tensor() * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
-            let denom = ((&next_v / correction2)?.sqrt()? + self.eps)?;
+            if var.device().is_cpu() {
+                match var.dtype() {
+                    DType::F32 => fused_step::<f32>(var, m, v, g, [b1, b2, eps, lr, correction1, correction2])?,
+                    DType::F64 => fused_step::<f64>(var, m, v, g, [b1, b2, eps, lr, correction1, correction2])?,
+                    other => candle_core::bail!("Adam supports f32 and f64 weights, not {other:?}"),
+                }
+                continue;
+            }
+            let next_m = ((m.as_tensor() * b1)? + (g * (1.0 - b1))?)?;
+            let next_v = ((v.as_tensor() * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let denom = ((&next_v / correction2)?.sqrt()? + eps)?;
             let update = ((&next_m / correction1)? / denom)?;
-            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+            var.set(&(var.as_tensor() - (update * lr)?)?)?;
             m.set(&next_m)?;
             v.set(&next_v)?;
         }
         Ok(())
     }
 
-    /// Writes the moments and the step count (safetensors).
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut tensors = HashMap::new();
         for (name, _, m, v) in &self.vars {
@@ -93,4 +105,50 @@ impl Adam {
         self.step = step.to_vec1::<f64>()?[0] as u64;
         Ok(())
     }
+}
+
+/// One variable's update on the CPU in a single pass over its weights, moments and gradient (the
+/// same arithmetic as the tensor ops above, which made ~12 weight-sized tensors per variable).
+/// `[beta1, beta2, eps, lr, correction1, correction2]`.
+fn fused_step<T: WithDType + nalgebra::RealField>(var: &Var, m: &Var, v: &Var, g: &Tensor, h: [f64; 6]) -> Result<()> {
+    if g.shape() != var.shape() {
+        candle_core::bail!("a {:?} gradient for a {:?} weight", g.shape(), var.shape())
+    }
+    let [b1, b2, eps, lr, c1, c2] = h.map(<T as WithDType>::from_f64);
+    let one = <T as WithDType>::from_f64(1.0);
+    let (next_w, next_m, next_v) = with_values::<T, _>(Some(var.as_tensor()), |w| {
+        with_values::<T, _>(Some(m.as_tensor()), |mv| {
+            with_values::<T, _>(Some(v.as_tensor()), |vv| {
+                with_values::<T, _>(Some(g), |gv| {
+                    let (w, mv, vv, gv) =
+                        (w.unwrap_or_default(), mv.unwrap_or_default(), vv.unwrap_or_default(), gv.unwrap_or_default());
+                    let zeros = || vec![T::zero(); w.len()];
+                    let (mut nw, mut nm, mut nv) = (zeros(), zeros(), zeros());
+                    // In parallel chunks: the divisions and square roots dominate, not memory.
+                    const CHUNK: usize = 1 << 14;
+                    nw.par_chunks_mut(CHUNK)
+                        .zip(nm.par_chunks_mut(CHUNK))
+                        .zip(nv.par_chunks_mut(CHUNK))
+                        .enumerate()
+                        .for_each(|(i, ((nw, nm), nv))| {
+                            let at = i * CHUNK;
+                            for j in 0..nw.len() {
+                                let g = gv[at + j];
+                                let m = mv[at + j] * b1 + g * (one - b1);
+                                let v = vv[at + j] * b2 + g * g * (one - b2);
+                                let denom = (v / c2).sqrt() + eps;
+                                nw[j] = w[at + j] - m / c1 / denom * lr;
+                                nm[j] = m;
+                                nv[j] = v;
+                            }
+                        });
+                    Ok((nw, nm, nv))
+                })
+            })
+        })
+    })?;
+    let (shape, device) = (var.shape(), var.device());
+    var.set(&Tensor::from_vec(next_w, shape, device)?)?;
+    m.set(&Tensor::from_vec(next_m, shape, device)?)?;
+    v.set(&Tensor::from_vec(next_v, shape, device)?)
 }
