@@ -88,29 +88,31 @@ fn for_each_run(g: &ConvGeometry, d: &Dims, (ki, kj): (usize, usize), mut f: imp
     }
 }
 
-/// One image `[c, h, w]` → its columns `[c*kh*kw, oh*ow]` (every entry written).
+/// One image `[c, h, w]` → its columns `[c*kh*kw, oh*ow]` (every entry written, once).
 fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims) {
     let (kh, kw) = g.kernel;
     let plane = d.plane();
     let (h, w) = d.input;
     let step = g.stride.1;
-    if g.padding != (0, 0) {
-        cols.fill(T::zero());
-    }
     for c in 0..d.channels {
         let channel = &image[c * h * w..(c + 1) * h * w];
         for ki in 0..kh {
             for kj in 0..kw {
                 let r = (c * kh + ki) * kw + kj;
                 let row = &mut cols[r * plane..(r + 1) * plane];
+                // The runs come in order; what lies between them reads the zero padding.
+                let mut written = 0;
                 for_each_run(g, d, (ki, kj), |o, i, len| {
+                    row[written..o].fill(T::zero());
                     let out = &mut row[o..o + len];
                     if step == 1 {
                         out.copy_from_slice(&channel[i..i + len]);
                     } else {
                         out.iter_mut().zip(channel[i..].iter().step_by(step)).for_each(|(o, &v)| *o = v);
                     }
+                    written = o + len;
                 });
+                row[written..].fill(T::zero());
             }
         }
     }
