@@ -16,7 +16,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, W
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{contiguous, view, view_mut, with_values};
+use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_values};
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -177,13 +177,6 @@ fn forward<T: WithDType + nalgebra::RealField>(
             },
         );
     out
-}
-
-/// Transposes a row-major `[rows, cols]` buffer into `out` (`[cols, rows]`).
-fn transpose<T: Copy>(data: &[T], rows: usize, cols: usize, out: &mut [T]) {
-    for (i, &v) in data.iter().enumerate() {
-        out[(i % cols) * rows + i / cols] = v;
-    }
 }
 
 /// The gradients of one call.

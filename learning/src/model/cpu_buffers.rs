@@ -34,3 +34,25 @@ pub(crate) fn with_values<T: WithDType, R>(t: Option<&Tensor>, f: impl FnOnce(Op
     let Storage::Cpu(cpu) = &*storage else { candle_core::bail!("a custom CPU op got a tensor on another device") };
     f(Some(contiguous(cpu.as_slice::<T>()?, layout)?))
 }
+
+/// Transposes a row-major `[rows, cols]` buffer into `out` (`[cols, rows]`), in square tiles so
+/// that the scattered writes stay within a few cache lines (an element-wise loop with a division
+/// per element took a tenth of a training step).
+pub(crate) fn transpose<T: Copy>(data: &[T], rows: usize, cols: usize, out: &mut [T]) {
+    const TILE: usize = 16;
+    assert!(
+        data.len() == rows * cols && out.len() == rows * cols,
+        "a {rows}x{cols} transpose of {} values",
+        data.len()
+    );
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                let row = &data[r * cols..(r + 1) * cols];
+                for c in c0..(c0 + TILE).min(cols) {
+                    out[c * rows + r] = row[c];
+                }
+            }
+        }
+    }
+}

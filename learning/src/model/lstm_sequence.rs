@@ -10,7 +10,7 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use super::cpu_buffers::{contiguous, view, view_mut, with_values};
+use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_values};
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
 
@@ -64,11 +64,7 @@ fn sigmoid<T: nalgebra::RealField>(x: T) -> T {
 /// A row-major `[rows, cols]` buffer transposed into a new one.
 fn transposed<T: WithDType>(data: &[T], rows: usize, cols: usize) -> Vec<T> {
     let mut out = vec![T::zero(); data.len()];
-    for (r, row) in data.chunks_exact(cols).enumerate() {
-        for (c, &v) in row.iter().enumerate() {
-            out[c * rows + r] = v;
-        }
-    }
+    transpose(data, rows, cols, &mut out);
     out
 }
 
