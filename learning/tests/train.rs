@@ -91,6 +91,14 @@ fn presets_merge_with_the_file_and_bad_settings_are_refused() {
     assert_eq!(paper.model.tiers.len(), 2);
     let cpu = TrainConfig::parse("").expect("cpu is the default");
     assert_eq!(cpu, TrainConfig::preset(momart_learning::train::Preset::Cpu));
+    // Every algorithm of both presets is a config that trains as it stands (the cpu preset's
+    // tiers once ran past its 10-step windows and were refused).
+    for preset in ["cpu", "paper"] {
+        for algorithm in ["bc", "bc-rnn", "bc-tiered-rnn"] {
+            let text = format!("preset = \"{preset}\"\nalgorithm = \"{algorithm}\"\n");
+            TrainConfig::parse(&text).unwrap_or_else(|e| panic!("{preset} {algorithm}: {e}"));
+        }
+    }
     let typo = TrainConfig::parse("[optim]\nlearning_rate = 0.1\n").expect_err("unknown field");
     assert!(typo.to_string().contains("learning_rate"), "{typo}");
     let long = TrainConfig::parse("[model]\nrnn_horizon = 50\n").expect_err("horizon past the window");

@@ -193,9 +193,10 @@ impl TrainConfig {
                 tiers: if paper {
                     TieredRnnConfig::paper().tiers
                 } else {
+                    // Within the 10-step windows, as the LSTM's reset is.
                     vec![
-                        TierConfig { hidden: 300, period: 1, horizon: 50 },
-                        TierConfig { hidden: 100, period: 10, horizon: 5 },
+                        TierConfig { hidden: 300, period: 1, horizon: 10 },
+                        TierConfig { hidden: 100, period: 5, horizon: 2 },
                     ]
                 },
                 tier_z_dim: 32,
