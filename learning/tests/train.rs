@@ -3,7 +3,8 @@
 
 use std::path::Path;
 
-use momart_learning::eval::{RolloutSettings, evaluate};
+use momart_learning::data::DatasetCache;
+use momart_learning::eval::{OpenLoopScore, RolloutSettings, evaluate, score_open_loop};
 use momart_learning::train::{TrainConfig, TrainProgress, epoch_dir, load_policy, saved_epochs, train};
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, Layout, ObservationSpec, exercise_action};
@@ -197,4 +198,19 @@ fn a_recurrent_policy_fits_one_episode_almost_deterministically() {
     let (first, last) = (summary.metrics[0].train_loss, summary.metrics[summary.metrics.len() - 1].train_loss);
     // 10 action dimensions with scales near the 0.01 floor: -10 is a spread of ~0.1 per dimension.
     assert!(last < first && last < -10.0, "loss {first} -> {last}");
+    // Fed the episode's own observations, stepping as a rollout does, the fitted policy
+    // reproduces its actions far more closely than after its first epoch.
+    let cache = DatasetCache::open(&data.join("train.cache")).expect("cache");
+    let open_loop = |epoch: usize| {
+        let (policy, _) = load_policy(&epoch_dir(&config.out, epoch)).expect("checkpoint");
+        let scores = score_open_loop(&policy, &cache, &[0]).expect("open loop");
+        assert_eq!((scores.len(), scores[0].steps), (1, 24));
+        scores[0].clone()
+    };
+    let (early, fitted) = (open_loop(1), open_loop(8));
+    let mean_error = |s: &OpenLoopScore| s.action_error.iter().sum::<f64>() / s.action_error.len() as f64;
+    assert!(fitted.nll < early.nll - 5.0, "NLL {} -> {}", early.nll, fitted.nll);
+    assert!(mean_error(&fitted) < 0.5 * mean_error(&early), "error {} -> {}", mean_error(&early), mean_error(&fitted));
+    assert!(fitted.mode_weight > 0.0 && fitted.mode_weight <= 1.0);
+    assert!(score_open_loop(&load_policy(&epoch_dir(&config.out, 8)).expect("p").0, &cache, &[5]).is_err());
 }

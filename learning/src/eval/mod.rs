@@ -4,6 +4,7 @@
 mod counterfactual;
 mod episode_scores;
 mod intervention;
+mod open_loop;
 mod rollout;
 mod supervised_rollout;
 
@@ -13,6 +14,7 @@ pub use counterfactual::{
 };
 pub use episode_scores::{EpisodeScore, score_episodes};
 pub use intervention::{ErrorSignal, InterventionConfig, Supervisor, Verdict};
+pub use open_loop::{OpenLoopScore, score_open_loop};
 pub use rollout::{
     Evaluation, RolloutOutcome, RolloutSettings, default_jobs, env_for, evaluate, for_each_seed, rollout, rollout_dir,
     seed_sampling,

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Device};
 use momart_learning::data::{SequenceSampler, split_by_episode};
-use momart_learning::eval::{RolloutSettings, default_jobs, evaluate};
+use momart_learning::eval::{RolloutSettings, default_jobs, evaluate, score_open_loop};
 use momart_learning::model::{Crop, Parameters, Policy};
 use momart_learning::train::{
     EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prepare_cache,
@@ -159,5 +159,62 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
         std::hint::black_box(policy.act(&one, &mut state, &mut rng)?);
     }
     println!("  inference: {:.2} ms per 20 Hz step (network only)", 1e3 * t.elapsed().as_secs_f64() / runs as f64);
+    Ok(())
+}
+
+pub fn open_loop(checkpoint: &Path, dataset: Option<&Path>, episodes: usize) -> anyhow::Result<()> {
+    let (policy, info) = open_checkpoint(checkpoint)?;
+    let config = TrainConfig::parse(&info.train_config)?;
+    let dataset = dataset.unwrap_or(&config.dataset);
+    let keys: Vec<String> = policy.config().observations.inputs.iter().map(|i| i.name.clone()).collect();
+    let cache = prepare_cache(dataset, &keys, &mut |note| eprintln!("{note}"))?;
+    // The training run's split, where this is its dataset; otherwise every episode is "other".
+    let same = std::fs::canonicalize(dataset).ok() == std::fs::canonicalize(&config.dataset).ok();
+    let splits: Vec<(&str, Vec<usize>)> = if same {
+        let (train, valid) = split_by_episode(&cache, config.data.valid_every, config.seed);
+        vec![("train", train), ("valid", valid)]
+    } else {
+        vec![("other", (0..cache.header().episodes.len()).collect())]
+    };
+    let names = momart_sim::ACTION_NAMES;
+    println!("| split | episode | steps | NLL | mode weight | {} |", names.join(" | "));
+    println!("|---|---|---|---|---|{}", "---|".repeat(names.len()));
+    let start = Instant::now();
+    let mut steps = 0;
+    for (split, chosen) in &splits {
+        let chosen: Vec<usize> = chosen.iter().copied().take(episodes).collect();
+        let scores = score_open_loop(&policy, &cache, &chosen)?;
+        for s in &scores {
+            let errors: Vec<String> = s.action_error.iter().map(|e| format!("{e:.3}")).collect();
+            println!(
+                "| {split} | {} | {} | {:.2} | {:.2} | {} |",
+                s.file,
+                s.steps,
+                s.nll,
+                s.mode_weight,
+                errors.join(" | ")
+            );
+            steps += s.steps;
+        }
+        if !scores.is_empty() {
+            let n = scores.len() as f64;
+            let mean = |f: &dyn Fn(&momart_learning::eval::OpenLoopScore) -> f64| scores.iter().map(f).sum::<f64>() / n;
+            let errors: Vec<String> =
+                (0..names.len()).map(|i| format!("{:.3}", mean(&|s| s.action_error[i]))).collect();
+            println!(
+                "| {split} | mean of {} | | {:.2} | {:.2} | {} |",
+                scores.len(),
+                mean(&|s| s.nll),
+                mean(&|s| s.mode_weight),
+                errors.join(" | ")
+            );
+        }
+    }
+    println!(
+        "policy of {} (epoch {}): {steps} steps in {:.1} s; the errors are of the most likely mode's mean against the recorded action",
+        info.task,
+        info.epoch,
+        start.elapsed().as_secs_f64()
+    );
     Ok(())
 }

@@ -140,6 +140,19 @@ enum Command {
         #[arg(long)]
         report: Option<PathBuf>,
     },
+    /// Feed a policy recorded episodes' observations (open loop): how closely it reproduces their
+    /// actions, on its training and validation episodes, to tell a poor fit from drift in closed
+    /// loop
+    OpenLoop {
+        /// A checkpoint folder, or a run's folder (its best checkpoint)
+        checkpoint: PathBuf,
+        /// The dataset folder [default: the one the policy was trained on]
+        #[arg(long)]
+        dataset: Option<PathBuf>,
+        /// Score at most this many episodes of each split
+        #[arg(long, default_value_t = 5)]
+        episodes: usize,
+    },
     /// Score recorded episodes with a detector (expert, teleoperated, recorded rollouts): the
     /// reconstruction error at every step, per episode, to choose a threshold from data
     ScoreDetector {
@@ -242,6 +255,9 @@ fn main() -> anyhow::Result<()> {
                     detector_commands::eval(&checkpoint, &request, &settings, episodes, seed, sample_seed, jobs)?;
                 }
             }
+        }
+        Command::OpenLoop { checkpoint, dataset, episodes } => {
+            commands::open_loop(&checkpoint, dataset.as_deref(), episodes)?;
         }
         Command::ScoreDetector { detector, dataset, threshold, plots } => {
             detector_commands::score(&detector, &dataset, threshold, plots.as_deref())?;

@@ -1,0 +1,75 @@
+//! How closely a policy reproduces recorded episodes when fed their own observations (open loop,
+//! or teacher forcing). It tells a policy that has not fit its data from one that fits it but
+//! drifts once its own actions choose what it sees next. The policy steps exactly as in a
+//! rollout (its recurrent state carried and reset on its horizon, the centre crop).
+
+use candle_core::{Device, IndexOp as _, Tensor};
+use momart_sim::ACTION_DIM;
+use momart_sim::dataset::KeyValues;
+
+use crate::data::{Batch, DatasetCache, key_values};
+use crate::model::{Crop, Policy, observation_tensors};
+
+/// One episode's open-loop fit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OpenLoopScore {
+    /// The episode file.
+    pub file: String,
+    /// Steps scored (every recorded action).
+    pub steps: usize,
+    /// Mean negative log-likelihood of the recorded actions under the policy's mixture.
+    pub nll: f64,
+    /// Mean absolute difference, per action entry, between the recorded action and the mean of
+    /// the policy's most likely mode.
+    pub action_error: [f64; ACTION_DIM],
+    /// Mean weight of that mode (1: the policy is sure which mode acts).
+    pub mode_weight: f64,
+}
+
+/// Scores `policy` on each of `episodes` of `cache` (which must hold the policy's keys).
+pub fn score_open_loop(
+    policy: &Policy,
+    cache: &DatasetCache,
+    episodes: &[usize],
+) -> anyhow::Result<Vec<OpenLoopScore>> {
+    let config = &policy.config().observations;
+    let mut names: Vec<&str> = config.inputs.iter().map(|i| i.name.as_str()).collect();
+    names.push("actions");
+    let keys = names.iter().map(|n| cache.key(n).cloned()).collect::<Result<Vec<_>, _>>()?;
+    let mut scores = Vec::new();
+    for &e in episodes {
+        let Some(episode) = cache.header().episodes.get(e) else { anyhow::bail!("no episode {e} in the cache") };
+        let mut state = policy.start()?;
+        let (mut nll, mut weight, mut error) = (0.0, 0.0, [0.0; ACTION_DIM]);
+        for t in 0..episode.steps {
+            let mut values = Vec::with_capacity(keys.len());
+            for key in &keys {
+                let mut bytes = Vec::new();
+                cache.read_window(key, e, t, 1, &mut bytes)?;
+                values.push((key.name.clone(), key.shape.clone(), key_values(key.dtype, &bytes)));
+            }
+            let step = Batch { batch: 1, seq_len: 1, keys: values };
+            let inputs = observation_tensors(config, 1, |k| step.get(k), Crop::Centre, &Device::Cpu)?;
+            let Some(KeyValues::F32(recorded)) = step.get("actions") else { anyhow::bail!("the cache has no actions") };
+            let gmm = policy.step_gmm(&inputs, &mut state)?;
+            let taken = Tensor::from_slice(recorded, (1, recorded.len()), &Device::Cpu)?;
+            nll -= f64::from(gmm.log_prob(&taken)?.to_vec1::<f32>()?[0]);
+            let weights: Vec<f32> = candle_nn::ops::softmax(&gmm.logits.i(0)?, 0)?.to_vec1()?;
+            let (mode, &w) = weights.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap_or((0, &1.0));
+            weight += f64::from(w);
+            let mean: Vec<f32> = gmm.means.i((0, mode))?.to_vec1()?;
+            for (err, (m, r)) in error.iter_mut().zip(mean.iter().zip(recorded)) {
+                *err += f64::from((m - r).abs());
+            }
+        }
+        let n = episode.steps.max(1) as f64;
+        scores.push(OpenLoopScore {
+            file: episode.file.clone(),
+            steps: episode.steps as usize,
+            nll: nll / n,
+            action_error: error.map(|e| e / n),
+            mode_weight: weight / n,
+        });
+    }
+    Ok(scores)
+}
