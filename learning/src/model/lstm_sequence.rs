@@ -158,7 +158,7 @@ fn run_backward<T: WithDType + nalgebra::RealField>(
     }
     // dw_hh [g, h] = sum over t >= 1 of d_gates_t^T x h_{t-1}: one product over every step.
     let mut dw_hh = vec![T::zero(); g * h];
-    let rows = (s.steps - 1) * b;
+    let rows = s.steps.saturating_sub(1) * b;
     if rows > 0 {
         let d_t = transposed(&d_gates[b * g..], rows, g);
         let previous = &tape.hidden[..rows * h];
