@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use momart_learning::data::DatasetCache;
-use momart_learning::eval::{OpenLoopScore, RolloutSettings, evaluate, score_open_loop};
+use momart_learning::eval::{OpenLoopScore, RolloutSettings, WORST_STEPS, evaluate, score_open_loop};
 use momart_learning::train::{TrainConfig, TrainProgress, epoch_dir, load_policy, saved_epochs, train};
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, Layout, ObservationSpec, exercise_action};
@@ -212,5 +212,9 @@ fn a_recurrent_policy_fits_one_episode_almost_deterministically() {
     assert!(fitted.nll < early.nll - 5.0, "NLL {} -> {}", early.nll, fitted.nll);
     assert!(mean_error(&fitted) < 0.5 * mean_error(&early), "error {} -> {}", mean_error(&early), mean_error(&fitted));
     assert!(fitted.mode_weight > 0.0 && fitted.mode_weight <= 1.0);
+    // The least likely steps, worst first, each at least the mean.
+    assert_eq!(fitted.worst_steps.len(), WORST_STEPS);
+    assert!(fitted.worst_steps.windows(2).all(|w| w[0].1 >= w[1].1) && fitted.worst_steps[0].1 >= fitted.nll);
+    assert!(fitted.worst_steps.iter().all(|&(t, _)| t < 24));
     assert!(score_open_loop(&load_policy(&epoch_dir(&config.out, 8)).expect("p").0, &cache, &[5]).is_err());
 }

@@ -24,7 +24,13 @@ pub struct OpenLoopScore {
     pub action_error: [f64; ACTION_DIM],
     /// Mean weight of that mode (1: the policy is sure which mode acts).
     pub mode_weight: f64,
+    /// The steps whose recorded action is least likely, with their NLL, worst first (at most
+    /// [`WORST_STEPS`]): a mean NLL can be one step's.
+    pub worst_steps: Vec<(u64, f64)>,
 }
+
+/// How many of an episode's least likely steps an [`OpenLoopScore`] keeps.
+pub const WORST_STEPS: usize = 3;
 
 /// Scores `policy` on each of `episodes` of `cache` (which must hold the policy's keys).
 pub fn score_open_loop(
@@ -41,6 +47,7 @@ pub fn score_open_loop(
         let Some(episode) = cache.header().episodes.get(e) else { anyhow::bail!("no episode {e} in the cache") };
         let mut state = policy.start()?;
         let (mut nll, mut weight, mut error) = (0.0, 0.0, [0.0; ACTION_DIM]);
+        let mut per_step = Vec::with_capacity(episode.steps as usize);
         for t in 0..episode.steps {
             let mut values = Vec::with_capacity(keys.len());
             for key in &keys {
@@ -53,7 +60,9 @@ pub fn score_open_loop(
             let Some(KeyValues::F32(recorded)) = step.get("actions") else { anyhow::bail!("the cache has no actions") };
             let gmm = policy.step_gmm(&inputs, &mut state)?;
             let taken = Tensor::from_slice(recorded, (1, recorded.len()), &Device::Cpu)?;
-            nll -= f64::from(gmm.log_prob(&taken)?.to_vec1::<f32>()?[0]);
+            let step_nll = -f64::from(gmm.log_prob(&taken)?.to_vec1::<f32>()?[0]);
+            nll += step_nll;
+            per_step.push((t, step_nll));
             let weights: Vec<f32> = candle_nn::ops::softmax(&gmm.logits.i(0)?, 0)?.to_vec1()?;
             let (mode, &w) = weights.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap_or((0, &1.0));
             weight += f64::from(w);
@@ -63,12 +72,15 @@ pub fn score_open_loop(
             }
         }
         let n = episode.steps.max(1) as f64;
+        per_step.sort_by(|a, b| b.1.total_cmp(&a.1));
+        per_step.truncate(WORST_STEPS);
         scores.push(OpenLoopScore {
             file: episode.file.clone(),
             steps: episode.steps as usize,
             nll: nll / n,
             action_error: error.map(|e| e / n),
             mode_weight: weight / n,
+            worst_steps: per_step,
         });
     }
     Ok(scores)

@@ -177,8 +177,8 @@ pub fn open_loop(checkpoint: &Path, dataset: Option<&Path>, episodes: usize) -> 
         vec![("other", (0..cache.header().episodes.len()).collect())]
     };
     let names = momart_sim::ACTION_NAMES;
-    println!("| split | episode | steps | NLL | mode weight | {} |", names.join(" | "));
-    println!("|---|---|---|---|---|{}", "---|".repeat(names.len()));
+    println!("| split | episode | steps | NLL | least likely steps (NLL) | mode weight | {} |", names.join(" | "));
+    println!("|---|---|---|---|---|---|{}", "---|".repeat(names.len()));
     let start = Instant::now();
     let mut steps = 0;
     for (split, chosen) in &splits {
@@ -186,11 +186,13 @@ pub fn open_loop(checkpoint: &Path, dataset: Option<&Path>, episodes: usize) -> 
         let scores = score_open_loop(&policy, &cache, &chosen)?;
         for s in &scores {
             let errors: Vec<String> = s.action_error.iter().map(|e| format!("{e:.3}")).collect();
+            let worst: Vec<String> = s.worst_steps.iter().map(|(t, nll)| format!("{t} ({nll:.0})")).collect();
             println!(
-                "| {split} | {} | {} | {:.2} | {:.2} | {} |",
+                "| {split} | {} | {} | {:.2} | {} | {:.2} | {} |",
                 s.file,
                 s.steps,
                 s.nll,
+                worst.join(", "),
                 s.mode_weight,
                 errors.join(" | ")
             );
@@ -202,7 +204,7 @@ pub fn open_loop(checkpoint: &Path, dataset: Option<&Path>, episodes: usize) -> 
             let errors: Vec<String> =
                 (0..names.len()).map(|i| format!("{:.3}", mean(&|s| s.action_error[i]))).collect();
             println!(
-                "| {split} | mean of {} | | {:.2} | {:.2} | {} |",
+                "| {split} | mean of {} | | {:.2} | | {:.2} | {} |",
                 scores.len(),
                 mean(&|s| s.nll),
                 mean(&|s| s.mode_weight),
