@@ -16,7 +16,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, W
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_values};
+use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_slices};
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -367,19 +367,13 @@ fn gradients<T: WithDType + nalgebra::RealField>(
     d: &Dims,
 ) -> Result<(Option<Tensor>, Tensor, Tensor)> {
     let device = x.device();
-    with_values::<T, _>(Some(x), |xv| {
-        with_values::<T, _>(Some(weight), |wv| {
-            with_values::<T, _>(Some(grad), |gv| {
-                with_values::<T, _>(relu_out, |rv| {
-                    let (xv, wv, gv) = (xv.unwrap_or_default(), wv.unwrap_or_default(), gv.unwrap_or_default());
-                    let grads = backward(xv, wv, gv, rv, need_dx, g, d);
-                    let dx = grads.x.map(|dx| Tensor::from_vec(dx, x.shape(), device)).transpose()?;
-                    let dw = Tensor::from_vec(grads.weight, wv.len(), device)?;
-                    let db = Tensor::from_vec(grads.bias, d.out_channels, device)?;
-                    Ok((dx, dw, db))
-                })
-            })
-        })
+    let tensors: Vec<&Tensor> = [x, weight, grad].into_iter().chain(relu_out).collect();
+    with_slices::<T, _>(&tensors, |v| {
+        let grads = backward(v[0], v[1], v[2], v.get(3).copied(), need_dx, g, d);
+        let dx = grads.x.map(|dx| Tensor::from_vec(dx, x.shape(), device)).transpose()?;
+        let dw = Tensor::from_vec(grads.weight, v[1].len(), device)?;
+        let db = Tensor::from_vec(grads.bias, d.out_channels, device)?;
+        Ok((dx, dw, db))
     })
 }
 

@@ -26,13 +26,18 @@ pub(crate) fn contiguous<'a, T: WithDType>(values: &'a [T], layout: &Layout) -> 
     }
 }
 
-/// A CPU tensor's values, made contiguous, or `None` for no tensor.
-pub(crate) fn with_values<T: WithDType, R>(t: Option<&Tensor>, f: impl FnOnce(Option<&[T]>) -> Result<R>) -> Result<R> {
-    let Some(t) = t else { return f(None) };
-    let t = t.contiguous()?;
-    let (storage, layout) = t.storage_and_layout();
-    let Storage::Cpu(cpu) = &*storage else { candle_core::bail!("a custom CPU op got a tensor on another device") };
-    f(Some(contiguous(cpu.as_slice::<T>()?, layout)?))
+/// The values of CPU tensors (each made contiguous), as slices in the same order.
+pub(crate) fn with_slices<T: WithDType, R>(tensors: &[&Tensor], f: impl FnOnce(&[&[T]]) -> Result<R>) -> Result<R> {
+    let tensors = tensors.iter().map(|t| t.contiguous()).collect::<Result<Vec<_>>>()?;
+    let storages: Vec<_> = tensors.iter().map(|t| t.storage_and_layout()).collect();
+    let slices = storages
+        .iter()
+        .map(|(storage, layout)| match &**storage {
+            Storage::Cpu(cpu) => contiguous(cpu.as_slice::<T>()?, layout),
+            _ => candle_core::bail!("a custom CPU op got a tensor on another device"),
+        })
+        .collect::<Result<Vec<_>>>()?;
+    f(&slices)
 }
 
 /// Transposes a row-major `[rows, cols]` buffer into `out` (`[cols, rows]`), in square tiles so

@@ -10,7 +10,7 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_values};
+use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_slices};
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
 
@@ -200,12 +200,10 @@ impl CustomOp2 for LstmRecurrence {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let s = Sizes::of(proj.shape(), w_hh.shape())?;
-        let (proj_shape, w_shape, device) = (proj.shape(), w_hh.shape(), proj.device());
         let tape = lock(&self.tape);
         let (d_proj, d_w) = match (proj.dtype(), tape.as_ref()) {
-            (DType::F32, Some(AnyTape::F32(tape))) => gradients(tape, w_hh, grad, s, proj_shape, w_shape, device)?,
-            (DType::F64, Some(AnyTape::F64(tape))) => gradients(tape, w_hh, grad, s, proj_shape, w_shape, device)?,
+            (DType::F32, Some(AnyTape::F32(tape))) => gradients(tape, proj, w_hh, grad)?,
+            (DType::F64, Some(AnyTape::F64(tape))) => gradients(tape, proj, w_hh, grad)?,
             (other, _) => candle_core::bail!("no {other:?} LSTM tape for this backward (each forward has one)"),
         };
         Ok((Some(d_proj), Some(d_w)))
@@ -217,20 +215,20 @@ fn lock(tape: &Mutex<Option<AnyTape>>) -> MutexGuard<'_, Option<AnyTape>> {
     tape.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// The gradients of `proj` and `w_hh`, from the forward pass's `tape`.
 fn gradients<T: WithDType + nalgebra::RealField>(
     tape: &Tape<T>,
+    proj: &Tensor,
     w_hh: &Tensor,
     grad: &Tensor,
-    s: Sizes,
-    proj_shape: &Shape,
-    w_shape: &Shape,
-    device: &candle_core::Device,
 ) -> Result<(Tensor, Tensor)> {
-    with_values::<T, _>(Some(w_hh), |w| {
-        with_values::<T, _>(Some(grad), |g| {
-            let (d_proj, d_w) = run_backward(tape, w.unwrap_or_default(), g.unwrap_or_default(), s);
-            Ok((Tensor::from_vec(d_proj, proj_shape, device)?, Tensor::from_vec(d_w, w_shape, device)?))
-        })
+    let s = Sizes::of(proj.shape(), w_hh.shape())?;
+    with_slices::<T, _>(&[w_hh, grad], |v| {
+        let (d_proj, d_w) = run_backward(tape, v[0], v[1], s);
+        Ok((
+            Tensor::from_vec(d_proj, proj.shape(), proj.device())?,
+            Tensor::from_vec(d_w, w_hh.shape(), proj.device())?,
+        ))
     })
 }
 

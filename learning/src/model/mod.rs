@@ -20,7 +20,7 @@ mod scan_encoder;
 mod tiered_rnn;
 
 pub use conv::{Conv, ConvGeometry};
-pub(crate) use cpu_buffers::with_values;
+pub(crate) use cpu_buffers::with_slices;
 pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorNetworkConfig, DetectorSignals};
 pub use detector_state::{DetectorStateConfig, StateImage, detector_states};
 pub use gmm::{Gmm, GmmConfig, GmmHead, softplus};

@@ -11,7 +11,7 @@ use candle_core::{DType, Result, Tensor, Var, WithDType};
 
 use rayon::prelude::*;
 
-use crate::model::with_values;
+use crate::model::with_slices;
 
 /// The optimiser: one (first moment, second moment) per variable.
 #[derive(Debug)]
@@ -72,6 +72,7 @@ impl Adam {
         Ok(())
     }
 
+    /// Writes the moments and the step count (safetensors).
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut tensors = HashMap::new();
         for (name, _, m, v) in &self.vars {
@@ -116,36 +117,27 @@ fn fused_step<T: WithDType + nalgebra::RealField>(var: &Var, m: &Var, v: &Var, g
     }
     let [b1, b2, eps, lr, c1, c2] = h.map(<T as WithDType>::from_f64);
     let one = <T as WithDType>::from_f64(1.0);
-    let (next_w, next_m, next_v) = with_values::<T, _>(Some(var.as_tensor()), |w| {
-        with_values::<T, _>(Some(m.as_tensor()), |mv| {
-            with_values::<T, _>(Some(v.as_tensor()), |vv| {
-                with_values::<T, _>(Some(g), |gv| {
-                    let (w, mv, vv, gv) =
-                        (w.unwrap_or_default(), mv.unwrap_or_default(), vv.unwrap_or_default(), gv.unwrap_or_default());
-                    let zeros = || vec![T::zero(); w.len()];
-                    let (mut nw, mut nm, mut nv) = (zeros(), zeros(), zeros());
-                    // In parallel chunks: the divisions and square roots dominate, not memory.
-                    const CHUNK: usize = 1 << 14;
-                    nw.par_chunks_mut(CHUNK)
-                        .zip(nm.par_chunks_mut(CHUNK))
-                        .zip(nv.par_chunks_mut(CHUNK))
-                        .enumerate()
-                        .for_each(|(i, ((nw, nm), nv))| {
-                            let at = i * CHUNK;
-                            for j in 0..nw.len() {
-                                let g = gv[at + j];
-                                let m = mv[at + j] * b1 + g * (one - b1);
-                                let v = vv[at + j] * b2 + g * g * (one - b2);
-                                let denom = (v / c2).sqrt() + eps;
-                                nw[j] = w[at + j] - m / c1 / denom * lr;
-                                nm[j] = m;
-                                nv[j] = v;
-                            }
-                        });
-                    Ok((nw, nm, nv))
-                })
-            })
-        })
+    let (next_w, next_m, next_v) = with_slices::<T, _>(&[var.as_tensor(), m.as_tensor(), v.as_tensor(), g], |s| {
+        let (w, mv, vv, gv) = (s[0], s[1], s[2], s[3]);
+        let zeros = || vec![T::zero(); w.len()];
+        let (mut nw, mut nm, mut nv) = (zeros(), zeros(), zeros());
+        // In parallel chunks: the divisions and square roots dominate, not memory.
+        const CHUNK: usize = 1 << 14;
+        nw.par_chunks_mut(CHUNK).zip(nm.par_chunks_mut(CHUNK)).zip(nv.par_chunks_mut(CHUNK)).enumerate().for_each(
+            |(i, ((nw, nm), nv))| {
+                let at = i * CHUNK;
+                for j in 0..nw.len() {
+                    let g = gv[at + j];
+                    let m = mv[at + j] * b1 + g * (one - b1);
+                    let v = vv[at + j] * b2 + g * g * (one - b2);
+                    let denom = (v / c2).sqrt() + eps;
+                    nw[j] = w[at + j] - m / c1 / denom * lr;
+                    nm[j] = m;
+                    nv[j] = v;
+                }
+            },
+        );
+        Ok((nw, nm, nv))
     })?;
     let (shape, device) = (var.shape(), var.device());
     var.set(&Tensor::from_vec(next_w, shape, device)?)?;
