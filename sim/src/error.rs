@@ -58,6 +58,9 @@ pub enum SimError {
         /// The known layout names.
         known: String,
     },
+    /// A demonstrator setting is out of its range.
+    #[error("invalid demonstrator setting: {0}")]
+    InvalidSetting(String),
 }
 
 /// Result with [`SimError`].

@@ -9,7 +9,7 @@ use momart_sim::dataset::{self, CollectPlan, Collected};
 use momart_sim::episode::{
     self, EpisodeError, EpisodeStatus, EpisodeWriter, LowDimRecord, Source, read_episode, recover_partial,
 };
-use momart_sim::expert::ExpertMode;
+use momart_sim::expert::{ActionNoise, ExpertMode};
 use momart_sim::render::CameraIntrinsics;
 use momart_sim::{Env, EnvConfig, Layout, Observation, exercise_action};
 
@@ -197,6 +197,7 @@ fn sink_episode() -> &'static Path {
             task: "table-cleanup-to-sink".into(),
             layout: Layout::Standard,
             mode: ExpertMode::Expert,
+            action_noise: None,
             seeds: 1..2,
             out: dir.path().to_owned(),
             jobs: 1,
@@ -209,12 +210,56 @@ fn sink_episode() -> &'static Path {
 }
 
 #[test]
+fn an_expert_with_action_noise_is_recorded_as_applied_and_says_so() {
+    let dir = tempdir();
+    let noise = ActionNoise::new(0.02, 0.8).expect("noise");
+    let collect_into = |out: PathBuf| {
+        let plan = CollectPlan {
+            task: "table-cleanup-to-sink".into(),
+            layout: Layout::Standard,
+            mode: ExpertMode::Expert,
+            action_noise: Some(noise),
+            seeds: 1..2,
+            out,
+            jobs: 1,
+        };
+        dataset::collect(&plan, &|_| {}).expect("collect").remove(0).path
+    };
+    let path = collect_into(dir.path().join("a"));
+    let name = path.file_name().and_then(|n| n.to_str()).expect("name");
+    assert_eq!(name, "table-cleanup-to-sink-standard-expert-noise0.02x0.8-000001.mcap");
+    let noisy = read_episode(&path).expect("read");
+    assert_eq!(noisy.metadata.header.action_noise, Some(noise));
+    assert_eq!(dataset::build_index(&dir.path().join("a")).expect("index").episodes[0].action_noise, Some(noise));
+    // What was recorded is what was applied.
+    assert!(dataset::verify_replay(&noisy).expect("replay").verified());
+
+    // The noise perturbs the base and arm commands, never grasp or reset.
+    let clean = read_episode(sink_episode()).expect("read");
+    assert_eq!(clean.metadata.header.action_noise, None);
+    let (a, b) = (noisy.actions[0].action, clean.actions[0].action);
+    assert!((0..8).all(|i| a[i] != b[i] && (a[i] - b[i]).abs() < 0.1), "{a:?} against {b:?}");
+    assert_eq!(a[8..], b[8..]);
+
+    // The same seed gives the same noise.
+    let again = read_episode(&collect_into(dir.path().join("b"))).expect("read");
+    let digests = |e: &episode::EpisodeData| e.actions.iter().map(|r| r.digest.clone()).collect::<Vec<_>>();
+    assert_eq!(digests(&again), digests(&noisy));
+
+    for (sigma, correlation) in [(-0.1, 0.5), (1.5, 0.5), (0.1, 1.0), (0.1, f32::NAN)] {
+        let e = ActionNoise::new(sigma, correlation).expect_err("out of range");
+        assert!(e.to_string().contains("outside"), "{e}");
+    }
+}
+
+#[test]
 fn collecting_again_completes_a_dataset_without_touching_finished_episodes() {
     let dir = tempdir();
     let mut plan = CollectPlan {
         task: "table-cleanup-to-sink".into(),
         layout: Layout::Shifted,
         mode: ExpertMode::Expert,
+        action_noise: None,
         seeds: 2..3,
         out: dir.path().to_owned(),
         jobs: 2,
@@ -224,7 +269,7 @@ fn collecting_again_completes_a_dataset_without_touching_finished_episodes() {
     let modified = std::fs::metadata(&first[0].path).and_then(|m| m.modified()).expect("mtime");
 
     // A crashed run's partial file for the next seed is recorded afresh.
-    let stale = dataset::episode_file_name("table-cleanup-to-sink", Layout::Shifted, ExpertMode::Expert, 3);
+    let stale = dataset::episode_file_name("table-cleanup-to-sink", Layout::Shifted, ExpertMode::Expert, None, 3);
     std::fs::write(episode::partial_path(&dir.path().join(&stale)), b"half an episode").expect("write");
     plan.seeds = 2..4;
     let second = dataset::collect(&plan, &|_| {}).expect("collect again");
@@ -362,7 +407,7 @@ fn a_killed_writer_leaves_a_partial_file_that_recover_restores() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("spawn momart-sim");
-    let name = dataset::episode_file_name("table-cleanup-to-dishwasher", Layout::Standard, ExpertMode::Expert, 0);
+    let name = dataset::episode_file_name("table-cleanup-to-dishwasher", Layout::Standard, ExpertMode::Expert, None, 0);
     let path = dir.path().join(name);
     let partial = episode::partial_path(&path);
     // Kill it once a few seconds of the episode are on disk.

@@ -7,8 +7,8 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use super::{DatasetError, DatasetResult};
-use crate::episode::{self, EpisodeWriter, Source};
-use crate::expert::{ExpertMode, run_expert_observed};
+use crate::episode::{self, EpisodeHeader, EpisodeWriter, Source};
+use crate::expert::{ActionNoise, Expert, ExpertMode, run_expert_observed};
 use crate::{Env, EnvConfig, Layout};
 
 /// What to collect.
@@ -20,6 +20,8 @@ pub struct CollectPlan {
     pub layout: Layout,
     /// Which demonstrator.
     pub mode: ExpertMode,
+    /// Execution noise on its commands (none: as it plans them).
+    pub action_noise: Option<ActionNoise>,
     /// One episode per seed.
     pub seeds: Range<u64>,
     /// The dataset folder (created if missing).
@@ -55,13 +57,22 @@ pub struct CollectedEpisode {
     pub collected: Collected,
 }
 
-/// The file name of a collected episode: task, layout, demonstrator and seed.
-pub fn episode_file_name(task: &str, layout: Layout, mode: ExpertMode, seed: u64) -> String {
+/// The file name of a collected episode: task, layout, demonstrator, its noise if any, and seed.
+/// The noise is in the name so that a resumed collection never takes an episode recorded with
+/// other settings for its own.
+pub fn episode_file_name(
+    task: &str,
+    layout: Layout,
+    mode: ExpertMode,
+    noise: Option<ActionNoise>,
+    seed: u64,
+) -> String {
     let mode = match mode {
         ExpertMode::Expert => "expert",
         ExpertMode::Suboptimal => "suboptimal",
     };
-    format!("{task}-{layout}-{mode}-{seed:06}.{}", episode::EPISODE_EXTENSION)
+    let noise = noise.map_or(String::new(), |n| format!("-noise{}x{}", n.sigma, n.correlation));
+    format!("{task}-{layout}-{mode}{noise}-{seed:06}.{}", episode::EPISODE_EXTENSION)
 }
 
 /// Records one episode per seed of `plan` into `plan.out`, `plan.jobs` at a time, calling
@@ -109,7 +120,7 @@ pub fn collect(
 }
 
 fn collect_one(plan: &CollectPlan, seed: u64) -> DatasetResult<CollectedEpisode> {
-    let path = plan.out.join(episode_file_name(&plan.task, plan.layout, plan.mode, seed));
+    let path = plan.out.join(episode_file_name(&plan.task, plan.layout, plan.mode, plan.action_noise, seed));
     if path.exists() {
         episode::read_metadata(&path)?;
         return Ok(CollectedEpisode { seed, path, collected: Collected::Skipped });
@@ -125,29 +136,29 @@ fn collect_one(plan: &CollectPlan, seed: u64) -> DatasetResult<CollectedEpisode>
         tracing::info!(path = %partial.display(), "recording again the episode an interrupted run left partial");
         std::fs::remove_file(&partial).map_err(|e| DatasetError::io(&partial, "cannot remove", e))?;
     }
-    let (success, steps, path) = record_expert(&path, &plan.task, plan.layout, plan.mode, seed)?;
+    let (success, steps, path) = record_expert(&path, plan, seed)?;
     let bytes = std::fs::metadata(&path).map_err(|e| DatasetError::io(&path, "cannot stat", e))?.len();
     Ok(CollectedEpisode { seed, path, collected: Collected::Recorded { success, steps, bytes } })
 }
 
-/// Runs the scripted demonstrator on `task` with `seed` and records it to `path`.
-fn record_expert(
-    path: &Path,
-    task: &str,
-    layout: Layout,
-    mode: ExpertMode,
-    seed: u64,
-) -> DatasetResult<(bool, u32, PathBuf)> {
-    let mut config = EnvConfig::new(task);
-    config.layout = layout;
+/// Runs the plan's scripted demonstrator with `seed` and records it to `path`.
+fn record_expert(path: &Path, plan: &CollectPlan, seed: u64) -> DatasetResult<(bool, u32, PathBuf)> {
+    let mut config = EnvConfig::new(&plan.task);
+    config.layout = plan.layout;
     let mut env = Env::new(config, seed)?;
     let observation = env.observe();
-    let source = match mode {
+    let source = match plan.mode {
         ExpertMode::Expert => Source::Expert,
         ExpertMode::Suboptimal => Source::Suboptimal,
     };
-    let mut writer = EpisodeWriter::create(path, &env, source, &observation)?;
-    let run = run_expert_observed(&mut env, mode, seed, |env, action, outcome| {
+    let mut header = EpisodeHeader::for_env(&env, source);
+    header.action_noise = plan.action_noise;
+    let mut writer = EpisodeWriter::create_with_header(path, &env, header, &observation)?;
+    let mut expert = Expert::new(&env, plan.mode, seed)?;
+    if let Some(noise) = plan.action_noise {
+        expert = expert.with_action_noise(noise, seed);
+    }
+    let run = run_expert_observed(&mut env, expert, |env, action, outcome| {
         writer.record(env, action, None, outcome).map_err(DatasetError::from)
     })?;
     let path = writer.finish(&env, run.success)?;

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::{DatasetError, DatasetResult};
 use crate::Layout;
 use crate::episode::{self, EpisodeStatus, KeyStats, Source, StatsSet};
+use crate::expert::ActionNoise;
 
 /// The index's file name inside a dataset folder.
 pub const INDEX_FILE: &str = "index.json";
@@ -25,6 +26,9 @@ pub struct IndexEntry {
     pub seed: u64,
     /// Who drove.
     pub source: Source,
+    /// The execution noise a scripted demonstrator ran with, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_noise: Option<ActionNoise>,
     /// Finished or recovered.
     pub status: EpisodeStatus,
     /// Whether the task was solved.
@@ -120,6 +124,7 @@ pub fn build_index(dir: &Path) -> DatasetResult<DatasetIndex> {
             layout: h.layout,
             seed: h.seed,
             source: h.source.clone(),
+            action_noise: h.action_noise,
             status: o.status,
             success: o.success,
             steps: o.steps,

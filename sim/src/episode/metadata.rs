@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::stats::StatsSet;
+use crate::expert::ActionNoise;
 use crate::{Env, EnvConfig, Layout};
 
 /// Who or what drove the robot.
@@ -54,6 +55,8 @@ pub struct EpisodeHeader {
     pub seed: u64,
     /// Who drove.
     pub source: Source,
+    /// The execution noise a scripted demonstrator ran with, if any.
+    pub action_noise: Option<ActionNoise>,
     /// Wall-clock start, milliseconds since the Unix epoch.
     pub start_time_unix_ms: u64,
     /// A full state is stored every this many steps.
@@ -75,6 +78,7 @@ impl EpisodeHeader {
             layout: config.layout,
             seed: env.seed(),
             source,
+            action_noise: None,
             start_time_unix_ms: unix_ms_now(),
             state_stride: super::DEFAULT_STATE_STRIDE,
             camera_size: [config.camera.width, config.camera.height],
@@ -101,6 +105,10 @@ impl EpisodeHeader {
                 m.insert("source".into(), "policy".into())
             }
         };
+        if let Some(noise) = &self.action_noise {
+            m.insert("action_noise_sigma".into(), noise.sigma.to_string());
+            m.insert("action_noise_correlation".into(), noise.correlation.to_string());
+        }
         m.insert("start_time_unix_ms".into(), self.start_time_unix_ms.to_string());
         m.insert("state_stride".into(), self.state_stride.to_string());
         m.insert("camera_size".into(), format!("{}x{}", self.camera_size[0], self.camera_size[1]));
@@ -121,6 +129,14 @@ impl EpisodeHeader {
             "policy" => Source::Policy { name: get(m, "policy")?.to_owned() },
             other => return Err(format!("unknown source `{other}`")),
         };
+        // Absent in episodes recorded without noise, and in those written before it existed.
+        let action_noise = match m.contains_key("action_noise_sigma") {
+            true => Some(ActionNoise {
+                sigma: parse(m, "action_noise_sigma")?,
+                correlation: parse(m, "action_noise_correlation")?,
+            }),
+            false => None,
+        };
         let size = get(m, "camera_size")?;
         let camera_size = size
             .split_once('x')
@@ -133,6 +149,7 @@ impl EpisodeHeader {
             layout: get(m, "layout")?.parse().map_err(|e: crate::SimError| e.to_string())?,
             seed: parse(m, "seed")?,
             source,
+            action_noise,
             start_time_unix_ms: parse(m, "start_time_unix_ms")?,
             state_stride: parse(m, "state_stride")?,
             camera_size,

@@ -5,12 +5,15 @@
 //! A plan is a list of [`Skill`]s (navigate, approach, move the hand, grip, pull, check) built at
 //! reset; the suboptimal mode perturbs it the way the paper's new operators did: noisy, slower
 //! commands, hesitations, detours, missed grasps that are retried, a drawer opened twice.
+//! Either can run with [`ActionNoise`], which perturbs what it does to show it correcting.
 
+mod action_noise;
 mod grasps;
 mod navigation;
 mod plans;
 mod skill;
 
+pub use action_noise::ActionNoise;
 pub use navigation::OccupancyGrid;
 pub use skill::Skill;
 
@@ -20,6 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::action::Action;
 use crate::env::{Env, StepOutcome};
 use crate::error::{SimError, SimResult};
+use action_noise::NoiseProcess;
 use plans::{Plan, Quirks, plan_for};
 use skill::{Executor, Progress, SkillState};
 
@@ -40,6 +44,7 @@ pub struct Expert {
     executor: Executor,
     retries: Vec<u32>,
     noise: Option<ChaCha8Rng>,
+    action_noise: Option<NoiseProcess>,
     failure: Option<String>,
 }
 
@@ -68,8 +73,16 @@ impl Expert {
             executor: Executor { grasp: false, pace },
             retries,
             noise,
+            action_noise: None,
             failure: None,
         })
+    }
+
+    /// The same demonstrator with its base and arm commands perturbed by `noise`, seeded by
+    /// `seed` (see [`ActionNoise`]).
+    pub fn with_action_noise(mut self, noise: ActionNoise, seed: u64) -> Self {
+        self.action_noise = Some(NoiseProcess::new(noise, seed));
+        self
     }
 
     /// The next action.
@@ -82,6 +95,9 @@ impl Expert {
             for v in &mut raw[if driving { 0 } else { 2 }..8] {
                 *v += rng.random_range(-0.03..0.03);
             }
+        }
+        if let Some(process) = &mut self.action_noise {
+            process.perturb(&mut raw);
         }
         Action::new(raw).unwrap_or(Action::IDLE)
     }
@@ -166,18 +182,17 @@ pub struct ExpertEpisode {
 /// Runs the demonstrator in `env` from its current reset until the task is solved, the horizon
 /// is reached or the plan fails.
 pub fn run_expert(env: &mut Env, mode: ExpertMode, seed: u64) -> SimResult<ExpertEpisode> {
-    run_expert_observed(env, mode, seed, |_, _, _| Ok::<(), SimError>(()))
+    let expert = Expert::new(env, mode, seed)?;
+    run_expert_observed(env, expert, |_, _, _| Ok::<(), SimError>(()))
 }
 
-/// [`run_expert`], calling `on_step` after every step with the env, the action applied and the
-/// step's outcome (to record it); an error from `on_step` ends the run.
+/// Runs `expert` as [`run_expert`] does, calling `on_step` after every step with the env, the
+/// action applied and the step's outcome (to record it); an error from `on_step` ends the run.
 pub fn run_expert_observed<E: From<SimError>>(
     env: &mut Env,
-    mode: ExpertMode,
-    seed: u64,
+    mut expert: Expert,
     mut on_step: impl FnMut(&Env, &Action, &StepOutcome) -> Result<(), E>,
 ) -> Result<ExpertEpisode, E> {
-    let mut expert = Expert::new(env, mode, seed)?;
     let horizon = env.task().horizon();
     let mut stages = Vec::new();
     loop {

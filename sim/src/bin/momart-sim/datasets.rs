@@ -5,7 +5,6 @@ use std::time::Instant;
 
 use anyhow::bail;
 use indicatif::{ProgressBar, ProgressStyle};
-use momart_sim::Layout;
 use momart_sim::dataset::{self, CollectPlan, Collected, CollectedEpisode};
 use momart_sim::episode::{self, EpisodeError};
 use momart_sim::expert::ExpertMode;
@@ -18,6 +17,15 @@ pub enum Policy {
     Expert,
     /// The suboptimal demonstrator.
     Suboptimal,
+}
+
+impl Policy {
+    pub fn mode(self) -> ExpertMode {
+        match self {
+            Self::Expert => ExpertMode::Expert,
+            Self::Suboptimal => ExpertMode::Suboptimal,
+        }
+    }
 }
 
 /// Formats `export` writes.
@@ -48,27 +56,8 @@ pub fn export_robomimic(dir: &Path, out: &Path, include_failures: bool) -> anyho
     Ok(())
 }
 
-pub fn collect(
-    task: &str,
-    layout: Layout,
-    policy: Policy,
-    episodes: u64,
-    first_seed: u64,
-    out: &Path,
-    jobs: usize,
-) -> anyhow::Result<()> {
-    let mode = match policy {
-        Policy::Expert => ExpertMode::Expert,
-        Policy::Suboptimal => ExpertMode::Suboptimal,
-    };
-    let plan = CollectPlan {
-        task: task.to_owned(),
-        layout,
-        mode,
-        seeds: first_seed..first_seed + episodes,
-        out: out.to_owned(),
-        jobs,
-    };
+pub fn collect(plan: &CollectPlan) -> anyhow::Result<()> {
+    let (episodes, out, jobs) = (plan.seeds.end - plan.seeds.start, plan.out.as_path(), plan.jobs);
     let bar = ProgressBar::new(episodes);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} episodes, {elapsed} elapsed, {eta} left  {msg}")
@@ -85,7 +74,7 @@ pub fn collect(
             ));
         }
     };
-    let result = dataset::collect(&plan, &on_episode);
+    let result = dataset::collect(plan, &on_episode);
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     let done = result?;

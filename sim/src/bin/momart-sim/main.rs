@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use momart_sim::expert::{ExpertEpisode, ExpertMode, run_expert};
+use momart_sim::expert::{ActionNoise, Expert, ExpertEpisode, ExpertMode, run_expert_observed};
 use momart_sim::rapier3d::prelude::*;
 use momart_sim::render::{CameraIntrinsics, RgbdFrame};
 use momart_sim::{Action, Env, EnvConfig, Layout, MOMART_TASKS, ObservationSpec, TASKS, exercise_action};
@@ -81,6 +81,8 @@ enum Command {
         /// Run the suboptimal demonstrator instead of the expert.
         #[arg(long)]
         suboptimal: bool,
+        #[command(flatten)]
+        noise: NoiseArgs,
         /// Worker threads (default: one per core).
         #[arg(long)]
         jobs: Option<usize>,
@@ -102,6 +104,8 @@ enum Command {
         /// Which demonstrator.
         #[arg(long, value_enum, default_value = "expert")]
         policy: datasets::Policy,
+        #[command(flatten)]
+        noise: NoiseArgs,
         /// Episodes, one per seed from --first-seed.
         #[arg(long)]
         episodes: u64,
@@ -191,18 +195,26 @@ fn main() -> anyhow::Result<()> {
             TASKS.iter().for_each(|t| println!("{t}"));
             Ok(())
         }
-        Command::Experts { task, layout, seeds, suboptimal, frames: Some(dir), .. } => {
+        Command::Experts { task, layout, seeds, suboptimal, noise, frames: Some(dir), .. } => {
             let mode = if suboptimal { ExpertMode::Suboptimal } else { ExpertMode::Expert };
-            expert_frames(&task, layout, seeds.start, mode, &dir)
+            expert_frames(&task, layout, seeds.start, mode, noise.action_noise()?, &dir)
         }
-        Command::Experts { task, layout, seeds, suboptimal, jobs, verbose, frames: None } => {
+        Command::Experts { task, layout, seeds, suboptimal, noise, jobs, verbose, frames: None } => {
             let tasks: Vec<&str> = if task == "all" { MOMART_TASKS.to_vec() } else { vec![task.as_str()] };
             let mode = if suboptimal { ExpertMode::Suboptimal } else { ExpertMode::Expert };
             let jobs = jobs.unwrap_or_else(default_jobs);
-            experts(&tasks, layout, seeds, mode, jobs, verbose)
+            experts(&tasks, layout, seeds, mode, noise.action_noise()?, jobs, verbose)
         }
-        Command::Collect { task, layout, policy, episodes, first_seed, out, jobs } => {
-            datasets::collect(&task, layout, policy, episodes, first_seed, &out, jobs.unwrap_or_else(default_jobs))
+        Command::Collect { task, layout, policy, noise, episodes, first_seed, out, jobs } => {
+            datasets::collect(&momart_sim::dataset::CollectPlan {
+                task,
+                layout,
+                mode: policy.mode(),
+                action_noise: noise.action_noise()?,
+                seeds: first_seed..first_seed + episodes,
+                out,
+                jobs: jobs.unwrap_or_else(default_jobs),
+            })
         }
         Command::Index { dir } => datasets::index(&dir),
         Command::Info { episode } => datasets::info(&episode),
@@ -323,11 +335,14 @@ fn experts(
     layout: Layout,
     seeds: std::ops::Range<u64>,
     mode: ExpertMode,
+    noise: Option<ActionNoise>,
     jobs: usize,
     verbose: bool,
 ) -> anyhow::Result<()> {
+    let with_noise =
+        noise.map_or(String::new(), |n| format!(", action noise {} correlated {}", n.sigma, n.correlation));
     println!(
-        "{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}, {layout} layout, seeds {seeds:?})",
+        "{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}{with_noise}, {layout} layout, seeds {seeds:?})",
         "task", "success", "mean len", "max len", "wall s"
     );
     for task in tasks {
@@ -347,7 +362,9 @@ fn experts(
                             config.layout = layout;
                             config.observe = ObservationSpec::PROPRIO_ONLY;
                             let mut env = Env::new(config, seed)?;
-                            let episode = run_expert(&mut env, mode, seed)?;
+                            let expert = demonstrator(&env, mode, noise, seed)?;
+                            let episode =
+                                run_expert_observed(&mut env, expert, |_, _, _| Ok::<(), momart_sim::SimError>(()))?;
                             if verbose {
                                 println!(
                                     "  {task} seed {seed}: {} in {} steps, stages {:?}{}",
@@ -384,13 +401,20 @@ fn experts(
 
 /// Runs one expert episode and writes a third-person view every 10 steps: for seeing what an
 /// expert does wrong.
-fn expert_frames(task: &str, layout: Layout, seed: u64, mode: ExpertMode, dir: &Path) -> anyhow::Result<()> {
+fn expert_frames(
+    task: &str,
+    layout: Layout,
+    seed: u64,
+    mode: ExpertMode,
+    noise: Option<ActionNoise>,
+    dir: &Path,
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut config = EnvConfig::new(task);
     config.layout = layout;
     config.observe = ObservationSpec::PROPRIO_ONLY;
     let mut env = Env::new(config, seed)?;
-    let mut expert = momart_sim::expert::Expert::new(&env, mode, seed)?;
+    let mut expert = demonstrator(&env, mode, noise, seed)?;
     let mut frame = RgbdFrame::default();
     loop {
         let outcome = env.step(&expert.act(&env))?;
@@ -418,4 +442,32 @@ fn expert_frames(task: &str, layout: Layout, seed: u64, mode: ExpertMode, dir: &
             return Ok(());
         }
     }
+}
+
+/// The demonstrators' execution noise (DART): off unless `--action-noise` is given.
+#[derive(Clone, Copy, Debug, clap::Args)]
+struct NoiseArgs {
+    /// Perturb the demonstrator's base and arm commands by Gaussian noise of this standard
+    /// deviation (action units; 0.02 is small), recorded as applied, so that the episodes show it
+    /// correcting its own deviations.
+    #[arg(long)]
+    action_noise: Option<f32>,
+    /// Step-to-step correlation of that noise, in [0, 1).
+    #[arg(long, default_value_t = 0.8, requires = "action_noise")]
+    noise_correlation: f32,
+}
+
+impl NoiseArgs {
+    fn action_noise(&self) -> anyhow::Result<Option<ActionNoise>> {
+        Ok(self.action_noise.map(|sigma| ActionNoise::new(sigma, self.noise_correlation)).transpose()?)
+    }
+}
+
+/// The scripted demonstrator for the env's reset, with its noise if any.
+fn demonstrator(env: &Env, mode: ExpertMode, noise: Option<ActionNoise>, seed: u64) -> anyhow::Result<Expert> {
+    let expert = Expert::new(env, mode, seed)?;
+    Ok(match noise {
+        Some(noise) => expert.with_action_noise(noise, seed),
+        None => expert,
+    })
 }
