@@ -142,6 +142,9 @@ impl CacheSelection {
     }
 }
 
+/// Steps converted and written at once while building a cache.
+const CHUNK_STEPS: usize = 64;
+
 /// Decodes the episodes of the dataset folder `dir` (as `selection` says) into the cache file
 /// `out`, written under a temporary name and renamed when complete. `progress` is told each
 /// episode's file name as it is cached.
@@ -250,31 +253,35 @@ pub fn build_cache(
             Some(data) => data,
             None => read_episode(&path)?,
         };
+        // A chunk of steps at a time: the arrays of a whole episode are hundreds of MB each.
         let steps = episode.steps as usize;
-        let mut arrays = vec![action_array(&data, 0..steps)];
-        arrays.extend(observation_arrays(&data, 0..steps));
-        arrays.retain(|a| selection.keep(a.name));
-        let names: Vec<&str> = arrays.iter().map(|a| a.name).collect();
-        let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
-        if names != expected {
-            return Err(DataError::Usage(format!(
-                "{} has keys {names:?}, the first episode {expected:?}",
-                path.display()
-            )));
-        }
-        for (array, key) in arrays.iter().zip(&header.keys) {
-            if array.shape != key.shape {
+        for start in (0..steps).step_by(CHUNK_STEPS) {
+            let chunk = start..(start + CHUNK_STEPS).min(steps);
+            let mut arrays = vec![action_array(&data, chunk.clone())];
+            arrays.extend(observation_arrays(&data, chunk));
+            arrays.retain(|a| selection.keep(a.name));
+            let names: Vec<&str> = arrays.iter().map(|a| a.name).collect();
+            let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
+            if names != expected {
                 return Err(DataError::Usage(format!(
-                    "{}: `{}` is {:?}, in the first episode {:?}",
-                    path.display(),
-                    key.name,
-                    array.shape,
-                    key.shape
+                    "{} has keys {names:?}, the first episode {expected:?}",
+                    path.display()
                 )));
             }
-            let bytes = key_bytes(array);
-            file.write_all_at(&bytes, key.offset + episode.first * key.frame_bytes)
-                .map_err(io("cannot write", &partial))?;
+            for (array, key) in arrays.iter().zip(&header.keys) {
+                if array.shape != key.shape {
+                    return Err(DataError::Usage(format!(
+                        "{}: `{}` is {:?}, in the first episode {:?}",
+                        path.display(),
+                        key.name,
+                        array.shape,
+                        key.shape
+                    )));
+                }
+                let bytes = key_bytes(array);
+                file.write_all_at(&bytes, key.offset + (episode.first + start as u64) * key.frame_bytes)
+                    .map_err(io("cannot write", &partial))?;
+            }
         }
     }
     let end = header.keys.last().map_or(data_start, |k| k.offset + k.frame_bytes * total);
