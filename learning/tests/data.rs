@@ -8,7 +8,8 @@ use momart_sim::dataset::{KeyValues, action_array, observation_arrays};
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, exercise_action};
 
-const STEPS: [u32; 3] = [12, 20, 7];
+// The first is longer than the cache's 64-step chunks.
+const STEPS: [u32; 3] = [70, 20, 7];
 
 /// A folder of three short episodes of the exercise action sequence.
 fn dataset(dir: &Path) {
@@ -49,17 +50,30 @@ fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
 
     let cache = DatasetCache::open(&out).expect("open");
     assert!(cache.is_current());
+    // Without camera keys the images are not decoded; the other keys are the same.
+    let low_dim = dir.path().join("low-dim.cache");
+    let keys = Some(vec!["proprio".to_owned(), "gt_nav".to_owned()]);
+    build_cache(dir.path(), &low_dim, &CacheSelection { all: true, keys }, |_| {}).expect("cache");
+    let low_dim = DatasetCache::open(&low_dim).expect("open");
+    let names: Vec<&str> = low_dim.header().keys.iter().map(|k| k.name.as_str()).collect();
+    assert_eq!(names, ["actions", "proprio", "gt_nav"]);
     for (i, episode) in cache.header().episodes.iter().enumerate() {
         let data = read_episode(&dir.path().join(&episode.file)).expect("episode");
-        let (start, len) = (3u64, 4u64);
-        let range = start as usize..(start + len) as usize;
-        let mut expected = vec![action_array(&data, range.clone())];
-        expected.extend(observation_arrays(&data, range));
-        for array in expected {
-            let key = cache.key(array.name).expect("key");
-            let mut got = Vec::new();
-            cache.read_window(key, i, start, len, &mut got).expect("read");
-            assert_eq!(got, bytes_of(&array.values), "episode {i}, key {}", array.name);
+        for (start, len) in [(3u64, 4u64), (60, 8)].into_iter().filter(|(s, l)| s + l <= episode.steps) {
+            let range = start as usize..(start + len) as usize;
+            let mut expected = vec![action_array(&data, range.clone())];
+            expected.extend(observation_arrays(&data, range));
+            for array in expected {
+                let key = cache.key(array.name).expect("key");
+                let mut got = Vec::new();
+                cache.read_window(key, i, start, len, &mut got).expect("read");
+                assert_eq!(got, bytes_of(&array.values), "episode {i}, key {}, from {start}", array.name);
+                if let Ok(key) = low_dim.key(array.name) {
+                    let mut same = Vec::new();
+                    low_dim.read_window(key, i, start, len, &mut same).expect("read");
+                    assert_eq!(same, got, "episode {i}, key {}, from {start}, without cameras", array.name);
+                }
+            }
         }
     }
 

@@ -16,8 +16,8 @@ use std::io::Read as _;
 use std::os::unix::fs::FileExt as _;
 use std::path::{Path, PathBuf};
 
-use momart_sim::dataset::{KeyArray, KeyType, KeyValues, action_array, build_index, observation_arrays};
-use momart_sim::episode::{KeyStats, read_episode};
+use momart_sim::dataset::{CAMERA_KEYS, KeyArray, KeyType, KeyValues, action_array, build_index, observation_arrays};
+use momart_sim::episode::{EpisodeData, KeyStats, read_episode, read_episode_without_cameras};
 use serde::{Deserialize, Serialize};
 
 use super::{DataError, DataResult};
@@ -189,8 +189,13 @@ pub fn build_cache(
         });
         total += u64::from(e.steps);
     }
+    // Decoding the images is most of the reading: skipped when no camera key is cached.
+    let cameras = selection.keys.as_ref().is_none_or(|keys| keys.iter().any(|k| CAMERA_KEYS.contains(&k.as_str())));
+    let read = |path: &Path| -> DataResult<EpisodeData> {
+        Ok(if cameras { read_episode(path)? } else { read_episode_without_cameras(path)? })
+    };
     // The keys and their shapes, from the first episode; every other must match them.
-    let first = read_episode(&dir.join(&first_entry.file))?;
+    let first = read(&dir.join(&first_entry.file))?;
     let mut arrays = vec![action_array(&first, 0..1)];
     arrays.extend(observation_arrays(&first, 0..1));
     if let Some(missing) = selection.keys.iter().flatten().find(|k| !arrays.iter().any(|a| a.name == k.as_str())) {
@@ -251,7 +256,7 @@ pub fn build_cache(
         // The first episode was read for the key shapes already.
         let data = match first.take() {
             Some(data) => data,
-            None => read_episode(&path)?,
+            None => read(&path)?,
         };
         // A chunk of steps at a time: the arrays of a whole episode are hundreds of MB each.
         let steps = episode.steps as usize;

@@ -49,6 +49,9 @@ pub struct KeyArray {
     pub values: KeyValues,
 }
 
+/// The keys of camera images: those [`crate::episode::read_episode_without_cameras`] leaves out.
+pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
+
 /// The observation keys an episode holds, in this order: `rgb`, `rgb_wrist` (u8 `h x w x 3`),
 /// `depth`, `depth_wrist` (f32 `h x w x 1`, metres / [`DEPTH_RANGE_M`] clipped to [0, 1]), `scan`
 /// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7). Camera and scan keys

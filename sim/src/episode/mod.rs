@@ -20,7 +20,7 @@ mod writer;
 pub use error::{EpisodeError, EpisodeResult};
 pub use messages::{ActionRecord, LowDimRecord, OperatorInputRecord, StageRecord};
 pub use metadata::{EpisodeHeader, EpisodeMetadata, EpisodeOutcome, EpisodeStatus, Source};
-pub use reader::{EpisodeData, read_episode, read_metadata};
+pub use reader::{EpisodeData, read_episode, read_episode_without_cameras, read_metadata};
 pub use recover::{Recovery, recover_partial};
 pub use stats::{KeyStats, RunningStats, StatsSet};
 pub use writer::{DEFAULT_STATE_STRIDE, EpisodeWriter};

@@ -160,6 +160,16 @@ fn stream<'a>(path: &Path, bytes: &'a [u8]) -> EpisodeResult<MessageStream<'a>> 
 
 /// Reads and decodes a whole episode, checking that every step is there.
 pub fn read_episode(path: &Path) -> EpisodeResult<EpisodeData> {
+    read(path, true)
+}
+
+/// [`read_episode`] without decoding the camera images (`head` and `wrist` are left empty): for
+/// readers of the low-dimensional keys only, about twice as fast.
+pub fn read_episode_without_cameras(path: &Path) -> EpisodeResult<EpisodeData> {
+    read(path, false)
+}
+
+fn read(path: &Path, cameras: bool) -> EpisodeResult<EpisodeData> {
     let metadata = open(path)?;
     let bytes = read_bytes(path)?;
     let mut data = EpisodeData {
@@ -194,6 +204,7 @@ pub fn read_episode(path: &Path) -> EpisodeResult<EpisodeData> {
                 let scan = LaserScan::decode(raw).map_err(|e| corrupt(topic, &e))?;
                 data.scans.push(scan.ranges.iter().map(|r| *r as f32).collect());
             }
+            topics::HEAD_RGB | topics::WRIST_RGB | topics::HEAD_DEPTH | topics::WRIST_DEPTH if !cameras => {}
             topics::HEAD_RGB | topics::WRIST_RGB => {
                 pending[usize::from(topic == topics::WRIST_RGB)] =
                     Some(RawImage::decode(raw).map_err(|e| corrupt(topic, &e))?);
