@@ -11,7 +11,7 @@ use momart_sim::episode::{
 };
 use momart_sim::expert::{ActionNoise, ExpertMode};
 use momart_sim::render::CameraIntrinsics;
-use momart_sim::{Env, EnvConfig, Layout, Observation, exercise_action};
+use momart_sim::{Env, EnvConfig, Layout, Observation, ObservationSpec, exercise_action};
 
 fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("temporary folder")
@@ -198,6 +198,7 @@ fn sink_episode() -> &'static Path {
             layout: Layout::Standard,
             mode: ExpertMode::Expert,
             action_noise: None,
+            observe: ObservationSpec::ALL,
             seeds: 1..2,
             out: dir.path().to_owned(),
             jobs: 1,
@@ -219,6 +220,7 @@ fn an_expert_with_action_noise_is_recorded_as_applied_and_says_so() {
             layout: Layout::Standard,
             mode: ExpertMode::Expert,
             action_noise: Some(noise),
+            observe: ObservationSpec::PROPRIO_ONLY,
             seeds: 1..2,
             out,
             jobs: 1,
@@ -230,6 +232,7 @@ fn an_expert_with_action_noise_is_recorded_as_applied_and_says_so() {
     assert_eq!(name, "table-cleanup-to-sink-standard-expert-noise0.02x0.8-000001.mcap");
     let noisy = read_episode(&path).expect("read");
     assert_eq!(noisy.metadata.header.action_noise, Some(noise));
+    assert!(noisy.head.is_empty() && noisy.wrist.is_empty(), "collected without cameras");
     assert_eq!(dataset::build_index(&dir.path().join("a")).expect("index").episodes[0].action_noise, Some(noise));
     // What was recorded is what was applied.
     assert!(dataset::verify_replay(&noisy).expect("replay").verified());
@@ -260,6 +263,7 @@ fn collecting_again_completes_a_dataset_without_touching_finished_episodes() {
         layout: Layout::Shifted,
         mode: ExpertMode::Expert,
         action_noise: None,
+        observe: ObservationSpec::ALL,
         seeds: 2..3,
         out: dir.path().to_owned(),
         jobs: 2,

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use super::{DatasetError, DatasetResult};
 use crate::episode::{self, EpisodeHeader, EpisodeWriter, Source};
 use crate::expert::{ActionNoise, Expert, ExpertMode, run_expert_observed};
-use crate::{Env, EnvConfig, Layout};
+use crate::{Env, EnvConfig, Layout, ObservationSpec};
 
 /// What to collect.
 #[derive(Clone, Debug)]
@@ -22,6 +22,9 @@ pub struct CollectPlan {
     pub mode: ExpertMode,
     /// Execution noise on its commands (none: as it plans them).
     pub action_noise: Option<ActionNoise>,
+    /// What is recorded besides the low-dimensional state: without cameras an episode is a few
+    /// percent of the size, and `replay --render` draws the images again from its states.
+    pub observe: ObservationSpec,
     /// One episode per seed.
     pub seeds: Range<u64>,
     /// The dataset folder (created if missing).
@@ -145,6 +148,7 @@ fn collect_one(plan: &CollectPlan, seed: u64) -> DatasetResult<CollectedEpisode>
 fn record_expert(path: &Path, plan: &CollectPlan, seed: u64) -> DatasetResult<(bool, u32, PathBuf)> {
     let mut config = EnvConfig::new(&plan.task);
     config.layout = plan.layout;
+    config.observe = plan.observe;
     let mut env = Env::new(config, seed)?;
     let observation = env.observe();
     let source = match plan.mode {

@@ -106,6 +106,10 @@ enum Command {
         policy: datasets::Policy,
         #[command(flatten)]
         noise: NoiseArgs,
+        /// Record without the camera images: an episode is then a few percent of the size, and
+        /// `replay EPISODE --render OUT` draws them again from its recorded states.
+        #[arg(long)]
+        no_cameras: bool,
         /// Episodes, one per seed from --first-seed.
         #[arg(long)]
         episodes: u64,
@@ -205,12 +209,13 @@ fn main() -> anyhow::Result<()> {
             let jobs = jobs.unwrap_or_else(default_jobs);
             experts(&tasks, layout, seeds, mode, noise.action_noise()?, jobs, verbose)
         }
-        Command::Collect { task, layout, policy, noise, episodes, first_seed, out, jobs } => {
+        Command::Collect { task, layout, policy, noise, no_cameras, episodes, first_seed, out, jobs } => {
             datasets::collect(&momart_sim::dataset::CollectPlan {
                 task,
                 layout,
                 mode: policy.mode(),
                 action_noise: noise.action_noise()?,
+                observe: ObservationSpec { cameras: !no_cameras, laser: true },
                 seeds: first_seed..first_seed + episodes,
                 out,
                 jobs: jobs.unwrap_or_else(default_jobs),
