@@ -158,10 +158,7 @@ fn record_expert(path: &Path, plan: &CollectPlan, seed: u64) -> DatasetResult<(b
     let mut header = EpisodeHeader::for_env(&env, source);
     header.action_noise = plan.action_noise;
     let mut writer = EpisodeWriter::create_with_header(path, &env, header, &observation)?;
-    let mut expert = Expert::new(&env, plan.mode, seed)?;
-    if let Some(noise) = plan.action_noise {
-        expert = expert.with_action_noise(noise, seed);
-    }
+    let expert = Expert::new(&env, plan.mode, seed)?.with_action_noise(plan.action_noise, seed);
     let run = run_expert_observed(&mut env, expert, |env, action, outcome| {
         writer.record(env, action, None, outcome).map_err(DatasetError::from)
     })?;

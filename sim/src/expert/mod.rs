@@ -78,10 +78,10 @@ impl Expert {
         })
     }
 
-    /// The same demonstrator with its base and arm commands perturbed by `noise`, seeded by
-    /// `seed` (see [`ActionNoise`]).
-    pub fn with_action_noise(mut self, noise: ActionNoise, seed: u64) -> Self {
-        self.action_noise = Some(NoiseProcess::new(noise, seed));
+    /// The same demonstrator with its base and arm commands perturbed by `noise` (if some),
+    /// seeded by `seed` (see [`ActionNoise`]).
+    pub fn with_action_noise(mut self, noise: Option<ActionNoise>, seed: u64) -> Self {
+        self.action_noise = noise.map(|noise| NoiseProcess::new(noise, seed));
         self
     }
 

@@ -367,7 +367,7 @@ fn experts(
                             config.layout = layout;
                             config.observe = ObservationSpec::PROPRIO_ONLY;
                             let mut env = Env::new(config, seed)?;
-                            let expert = demonstrator(&env, mode, noise, seed)?;
+                            let expert = Expert::new(&env, mode, seed)?.with_action_noise(noise, seed);
                             let episode =
                                 run_expert_observed(&mut env, expert, |_, _, _| Ok::<(), momart_sim::SimError>(()))?;
                             if verbose {
@@ -419,7 +419,7 @@ fn expert_frames(
     config.layout = layout;
     config.observe = ObservationSpec::PROPRIO_ONLY;
     let mut env = Env::new(config, seed)?;
-    let mut expert = demonstrator(&env, mode, noise, seed)?;
+    let mut expert = Expert::new(&env, mode, seed)?.with_action_noise(noise, seed);
     let mut frame = RgbdFrame::default();
     loop {
         let outcome = env.step(&expert.act(&env))?;
@@ -466,13 +466,4 @@ impl NoiseArgs {
     fn action_noise(&self) -> anyhow::Result<Option<ActionNoise>> {
         Ok(self.action_noise.map(|sigma| ActionNoise::new(sigma, self.noise_correlation)).transpose()?)
     }
-}
-
-/// The scripted demonstrator for the env's reset, with its noise if any.
-fn demonstrator(env: &Env, mode: ExpertMode, noise: Option<ActionNoise>, seed: u64) -> anyhow::Result<Expert> {
-    let expert = Expert::new(env, mode, seed)?;
-    Ok(match noise {
-        Some(noise) => expert.with_action_noise(noise, seed),
-        None => expert,
-    })
 }
