@@ -2,7 +2,7 @@
 //! (`momart-sim experts` measures them over many seeds; these are a few fixed ones.)
 #![allow(clippy::unwrap_used)] // A panic in a test is a failed test, with its message.
 
-use momart_sim::expert::{ExpertMode, run_expert};
+use momart_sim::expert::{Expert, ExpertMode, run_expert};
 use momart_sim::{Env, EnvConfig, Layout, ObservationSpec};
 
 fn solve(task: &str, layout: Layout, seed: u64, mode: ExpertMode) -> (momart_sim::expert::ExpertEpisode, u32) {
@@ -12,7 +12,8 @@ fn solve(task: &str, layout: Layout, seed: u64, mode: ExpertMode) -> (momart_sim
     let mut env = Env::new(config, seed).unwrap();
     let horizon = env.task().horizon();
     let stages = env.task().stages().len();
-    let episode = run_expert(&mut env, mode, seed).unwrap();
+    let expert = Expert::new(&env, mode, seed).unwrap();
+    let episode = run_expert(&mut env, expert).unwrap();
     if mode == ExpertMode::Expert {
         assert!(episode.success, "{task} ({layout}, seed {seed}) not solved: {episode:?}");
         assert_eq!(episode.stages.len(), stages, "{task}: every stage is reached: {:?}", episode.stages);

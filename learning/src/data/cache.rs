@@ -250,6 +250,7 @@ pub fn build_cache(
     head.resize(data_start as usize, 0);
     file.write_all_at(&head, 0).map_err(io("cannot write", &partial))?;
     let mut first = Some(first);
+    let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
     for (episode, entry) in header.episodes.iter().zip(&entries) {
         progress(&episode.file);
         let path = dir.join(&entry.file);
@@ -266,7 +267,6 @@ pub fn build_cache(
             arrays.extend(observation_arrays(&data, chunk));
             arrays.retain(|a| selection.keep(a.name));
             let names: Vec<&str> = arrays.iter().map(|a| a.name).collect();
-            let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
             if names != expected {
                 return Err(DataError::Usage(format!(
                     "{} has keys {names:?}, the first episode {expected:?}",

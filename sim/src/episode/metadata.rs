@@ -131,10 +131,10 @@ impl EpisodeHeader {
         };
         // Absent in episodes recorded without noise, and in those written before it existed.
         let action_noise = match m.contains_key("action_noise_sigma") {
-            true => Some(ActionNoise {
-                sigma: parse(m, "action_noise_sigma")?,
-                correlation: parse(m, "action_noise_correlation")?,
-            }),
+            true => Some(
+                ActionNoise::new(parse(m, "action_noise_sigma")?, parse(m, "action_noise_correlation")?)
+                    .map_err(|e| e.to_string())?,
+            ),
             false => None,
         };
         let size = get(m, "camera_size")?;

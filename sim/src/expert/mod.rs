@@ -179,10 +179,9 @@ pub struct ExpertEpisode {
     pub failure: Option<String>,
 }
 
-/// Runs the demonstrator in `env` from its current reset until the task is solved, the horizon
-/// is reached or the plan fails.
-pub fn run_expert(env: &mut Env, mode: ExpertMode, seed: u64) -> SimResult<ExpertEpisode> {
-    let expert = Expert::new(env, mode, seed)?;
+/// Runs `expert` in `env` from its current reset until the task is solved, the horizon is
+/// reached or the plan fails.
+pub fn run_expert(env: &mut Env, expert: Expert) -> SimResult<ExpertEpisode> {
     run_expert_observed(env, expert, |_, _, _| Ok::<(), SimError>(()))
 }
 

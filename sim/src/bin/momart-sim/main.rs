@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use momart_sim::expert::{ActionNoise, Expert, ExpertEpisode, ExpertMode, run_expert_observed};
+use momart_sim::expert::{ActionNoise, Expert, ExpertEpisode, ExpertMode, run_expert};
 use momart_sim::rapier3d::prelude::*;
 use momart_sim::render::{CameraIntrinsics, RgbdFrame};
 use momart_sim::{Action, Env, EnvConfig, Layout, MOMART_TASKS, ObservationSpec, TASKS, exercise_action};
@@ -368,8 +368,7 @@ fn experts(
                             config.observe = ObservationSpec::PROPRIO_ONLY;
                             let mut env = Env::new(config, seed)?;
                             let expert = Expert::new(&env, mode, seed)?.with_action_noise(noise, seed);
-                            let episode =
-                                run_expert_observed(&mut env, expert, |_, _, _| Ok::<(), momart_sim::SimError>(()))?;
+                            let episode = run_expert(&mut env, expert)?;
                             if verbose {
                                 println!(
                                     "  {task} seed {seed}: {} in {} steps, stages {:?}{}",
