@@ -5,7 +5,7 @@ use std::path::Path;
 
 use momart_learning::data::{CacheSelection, DataError, DatasetCache, SequenceSampler, build_cache, split_by_episode};
 use momart_sim::dataset::{KeyValues, action_array, observation_arrays};
-use momart_sim::episode::{EpisodeWriter, Source, read_episode};
+use momart_sim::episode::{EpisodeWriter, RunningStats, Source, read_episode};
 use momart_sim::{Env, EnvConfig, exercise_action};
 
 // The first is longer than the cache's 64-step chunks.
@@ -76,6 +76,27 @@ fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
             }
         }
     }
+
+    // `object_in_base` is derived, not recorded: the index has no statistics for it, and the
+    // cache's are those of the cached steps.
+    assert!(!momart_sim::dataset::build_index(dir.path()).expect("index").stats.contains_key("object_in_base"));
+    let mut expected = RunningStats::default();
+    for episode in &cache.header().episodes {
+        let data = read_episode(&dir.path().join(&episode.file)).expect("episode");
+        let arrays = observation_arrays(&data, 0..episode.steps as usize);
+        let array = arrays.iter().find(|a| a.name == "object_in_base").expect("object_in_base");
+        let KeyValues::F32(values) = &array.values else { panic!("f32") };
+        values.chunks_exact(7).for_each(|step| expected.push(step));
+    }
+    let (stats, expected) = (&cache.header().stats["object_in_base"], expected.finish());
+    assert_eq!(stats.count, header.total_steps);
+    // JSON keeps the numbers to within the last digit.
+    let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(a, b)| (a - b).abs() <= 1e-12 * a.abs().max(1.0));
+    assert!(close(&stats.mean, &expected.mean) && close(&stats.std, &expected.std), "{stats:?} against {expected:?}");
+    assert!(close(&stats.min, &expected.min) && close(&stats.max, &expected.max), "{stats:?} against {expected:?}");
+    assert!(stats.std[0] > 0.01 && stats.std[1] > 0.01, "the base moves, so the bowl moves in its frame: {stats:?}");
+    let recorded = &momart_sim::dataset::build_index(dir.path()).expect("index").stats["proprio"];
+    assert!(close(&cache.header().stats["proprio"].mean, &recorded.mean), "a recorded key keeps the index's");
 
     // Episode 2 has 7 steps: a window from step 5 of 6 steps is 5, 6, 6, 6, 6, 6.
     let key = cache.key("actions").expect("actions");

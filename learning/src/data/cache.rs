@@ -17,7 +17,7 @@ use std::os::unix::fs::FileExt as _;
 use std::path::{Path, PathBuf};
 
 use momart_sim::dataset::{CAMERA_KEYS, KeyArray, KeyType, KeyValues, action_array, build_index, observation_arrays};
-use momart_sim::episode::{EpisodeData, KeyStats, read_episode, read_episode_without_cameras};
+use momart_sim::episode::{EpisodeData, KeyStats, RunningStats, read_episode, read_episode_without_cameras};
 use serde::{Deserialize, Serialize};
 
 use super::{DataError, DataResult};
@@ -77,8 +77,8 @@ pub struct CacheHeader {
     /// Every episode file of the folder when the cache was built (cached or not, failed ones
     /// too) and its length: an episode added, removed or changed since makes the cache stale.
     pub source_files: BTreeMap<String, u64>,
-    /// Per-key statistics of the dataset index (over the cached episodes' source), for
-    /// normalisation.
+    /// Per-key statistics, for normalisation: the dataset index's (over the folder's episodes),
+    /// and for a derived key the index does not hold, those of the cached steps.
     pub stats: BTreeMap<String, KeyStats>,
 }
 
@@ -226,6 +226,27 @@ pub fn build_cache(
         source_files,
         stats: index.stats.clone(),
     };
+    // A vector key the index has no statistics for (one derived from the recorded ones, such as
+    // `object_in_base`) gets them from the cached steps. They are known only once the arrays are
+    // written, so the header's room is sized with the longest numbers JSON writes.
+    let derived: Vec<usize> = (0..header.keys.len())
+        .filter(|&i| {
+            let k = &header.keys[i];
+            k.name != "actions" && k.dtype == KeyType::F32 && k.shape.len() == 1 && !header.stats.contains_key(&k.name)
+        })
+        .collect();
+    let mut derived_stats: Vec<RunningStats> = vec![RunningStats::default(); derived.len()];
+    for &i in &derived {
+        let longest = vec![-f64::MIN_POSITIVE; header.keys[i].shape[0]];
+        let placeholder = KeyStats {
+            count: u64::MAX,
+            mean: longest.clone(),
+            std: longest.clone(),
+            min: longest.clone(),
+            max: longest,
+        };
+        header.stats.insert(header.keys[i].name.clone(), placeholder);
+    }
     // The arrays start after the header, padded: grow the room until the header (whose offsets
     // depend on it) fits.
     let relative: Vec<u64> = header.keys.iter().map(|k| k.offset).collect();
@@ -287,7 +308,26 @@ pub fn build_cache(
                 file.write_all_at(&bytes, key.offset + (episode.first + start as u64) * key.frame_bytes)
                     .map_err(io("cannot write", &partial))?;
             }
+            for (&i, stats) in derived.iter().zip(&mut derived_stats) {
+                if let KeyValues::F32(values) = &arrays[i].values {
+                    values.chunks_exact(header.keys[i].shape[0]).for_each(|step| stats.push(step));
+                }
+            }
         }
+    }
+    if !derived.is_empty() {
+        for (&i, stats) in derived.iter().zip(&derived_stats) {
+            header.stats.insert(header.keys[i].name.clone(), stats.finish());
+        }
+        let json = serde_json::to_vec(&header).map_err(|e| DataError::Usage(e.to_string()))?;
+        if (MAGIC.len() + 12 + json.len()) as u64 > data_start {
+            return Err(DataError::Usage("the cache header outgrew the room reserved for it".into()));
+        }
+        head.truncate(MAGIC.len() + 4);
+        head.extend_from_slice(&(json.len() as u64).to_le_bytes());
+        head.extend_from_slice(&json);
+        head.resize(data_start as usize, 0);
+        file.write_all_at(&head, 0).map_err(io("cannot write", &partial))?;
     }
     let end = header.keys.last().map_or(data_start, |k| k.offset + k.frame_bytes * total);
     file.set_len(end).map_err(io("cannot write", &partial))?;

@@ -65,6 +65,23 @@ impl LowDimRecord {
         let [x, y, yaw] = self.base_pose;
         [x, y, yaw.sin(), yaw.cos()]
     }
+
+    /// The bowl's pose in the base frame (`object_in_base`): position (x forward, y left, z its
+    /// height above the floor) and quaternion (x, y, z, w), zeros where there is none. The arm's
+    /// commands and the end effector's pose (`proprio`) are in the base frame, so a grasp is a
+    /// difference of two inputs here, where from `object` and `gt_nav` it is a rotation by yaw.
+    pub fn object_in_base(&self) -> [f32; 7] {
+        if self.object == [0.0; 7] {
+            return [0.0; 7];
+        }
+        let [bx, by, yaw] = self.base_pose;
+        let [x, y, z, qx, qy, qz, qw] = self.object;
+        let (dx, dy) = (x - bx, y - by);
+        let (s, c) = yaw.sin_cos();
+        let base = Rotation::from_rotation_z(yaw);
+        let q = base.inverse() * Rotation::from_xyzw(qx, qy, qz, qw).normalize();
+        [c * dx + s * dy, -s * dx + c * dy, z, q.x, q.y, q.z, q.w]
+    }
 }
 
 /// The action applied at a step, and the digest of the state it led to.
