@@ -280,7 +280,7 @@ fn train_quietly(
 fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_catches_a_failing_policy() {
     use momart_learning::data::{CacheSelection, DatasetCache, build_cache};
     use momart_learning::eval::{
-        ErrorSignal, InterventionConfig, RolloutSettings, Verdict, evaluate_detection, score_episodes,
+        ErrorSignal, InterventionConfig, ModeChoice, RolloutSettings, Verdict, evaluate_detection, score_episodes,
     };
     use momart_learning::model::{
         CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput, Policy, PolicyConfig,
@@ -377,6 +377,7 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
         horizon: 40,
         record: Some(tmp.path().join("rollouts")),
         policy_name: "untrained".into(),
+        mode: ModeChoice::Sampled,
     };
     let always = InterventionConfig {
         threshold: 0.0,

@@ -197,3 +197,20 @@ fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
         check_gradients(&vars, 3, || policy.loss(&inputs, &actions, true).expect("loss"));
     }
 }
+
+#[test]
+fn low_noise_actions_come_from_a_sampled_component_or_the_heaviest() {
+    use momart_learning::model::{Gmm, most_likely_mode, sample_low_noise};
+    use rand::SeedableRng as _;
+    // Two components that disagree on the sign of the second entry, weighted 0.7 / 0.3.
+    let means = Tensor::new(&[[[0.1f32, 0.6], [0.1, -0.6]]], &Device::Cpu).expect("means");
+    let scales = Tensor::new(&[[[0.5f32, 0.5], [0.5, 0.5]]], &Device::Cpu).expect("scales");
+    let logits = Tensor::new(&[[0.7f32.ln(), 0.3f32.ln()]], &Device::Cpu).expect("logits");
+    let gmm = Gmm { means, scales, logits };
+    assert_eq!(most_likely_mode(&gmm).expect("mode"), vec![0.1, 0.6]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let draws: Vec<Vec<f32>> = (0..2000).map(|_| sample_low_noise(&gmm, 1e-4, &mut rng).expect("draw")).collect();
+    let negative = draws.iter().filter(|a| a[1] < 0.0).count() as f64 / draws.len() as f64;
+    assert!((negative - 0.3).abs() < 0.04, "the lighter component is drawn {negative:.3} of the time");
+    assert!(draws.iter().all(|a| (a[0] - 0.1).abs() < 1e-3 && (a[1].abs() - 0.6).abs() < 1e-3), "low noise");
+}

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use momart_learning::data::DatasetCache;
-use momart_learning::eval::{OpenLoopScore, RolloutSettings, WORST_STEPS, evaluate, score_open_loop};
+use momart_learning::eval::{ModeChoice, OpenLoopScore, RolloutSettings, WORST_STEPS, evaluate, score_open_loop};
 use momart_learning::train::{TrainConfig, TrainProgress, epoch_dir, load_policy, saved_epochs, train};
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, Layout, ObservationSpec, exercise_action};
@@ -165,6 +165,7 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
         horizon: 6,
         record: Some(dir.path().join("rollouts")),
         policy_name: "tiny".into(),
+        mode: ModeChoice::Sampled,
     };
     let first = evaluate(&policy, &settings, 40, 2, 9, 2, &|_| {}).expect("evaluate");
     // A finished episode is never overwritten: the second evaluation records elsewhere.
@@ -179,6 +180,16 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     let again = read_episode(second.rollouts[0].episode.as_ref().expect("recorded")).expect("read");
     let actions = |e: &momart_sim::episode::EpisodeData| e.actions.iter().map(|a| a.action).collect::<Vec<_>>();
     assert_eq!(actions(&episode), actions(&again));
+    // Acting with the most likely component draws nothing: another sampling seed, the same actions.
+    let most_likely = |name: &str, sample_seed: u64| {
+        let settings =
+            RolloutSettings { record: Some(dir.path().join(name)), mode: ModeChoice::MostLikely, ..settings.clone() };
+        let evaluation = evaluate(&policy, &settings, 40, 1, sample_seed, 1, &|_| {}).expect("evaluate");
+        read_episode(evaluation.rollouts[0].episode.as_ref().expect("recorded")).expect("read")
+    };
+    let (a, b) = (most_likely("most-likely-9", 9), most_likely("most-likely-10", 10));
+    assert_eq!(actions(&a), actions(&b));
+    assert_ne!(actions(&a), actions(&episode), "the sampled rollout adds the low noise");
 }
 
 #[test]

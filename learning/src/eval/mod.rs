@@ -16,7 +16,7 @@ pub use episode_scores::{EpisodeScore, score_episodes};
 pub use intervention::{ErrorSignal, InterventionConfig, Supervisor, Verdict};
 pub use open_loop::{OpenLoopScore, WORST_STEPS, score_open_loop};
 pub use rollout::{
-    Evaluation, RolloutOutcome, RolloutSettings, default_jobs, env_for, evaluate, for_each_seed, rollout, rollout_dir,
-    seed_sampling,
+    Evaluation, ModeChoice, RolloutOutcome, RolloutSettings, default_jobs, env_for, evaluate, for_each_seed, rollout,
+    rollout_dir, seed_sampling,
 };
 pub use supervised_rollout::{DetectorWatch, Intervention, StateHistory, StepSignals};

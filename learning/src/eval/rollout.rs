@@ -17,7 +17,9 @@ use rand_chacha::ChaCha8Rng;
 
 use super::intervention::{Supervisor, Verdict};
 use super::supervised_rollout::{DetectorWatch, Intervention, StateHistory, StepSignals};
-use crate::model::{Crop, Cvae, InputKind, Policy, detector_states, observation_tensors, sample_low_noise};
+use crate::model::{
+    Crop, Cvae, InputKind, Policy, detector_states, most_likely_mode, observation_tensors, sample_low_noise,
+};
 
 /// Where and how long to roll out.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,6 +34,21 @@ pub struct RolloutSettings {
     pub record: Option<PathBuf>,
     /// The policy's name in the recorded episodes' source.
     pub policy_name: String,
+    /// Which mixture component each step's action comes from.
+    pub mode: ModeChoice,
+}
+
+/// Which component of the policy's mixture a rollout step acts with. Either way every scale is
+/// the low-noise one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModeChoice {
+    /// Drawn from the mixture weights at every step (robomimic's low-noise evaluation).
+    #[default]
+    Sampled,
+    /// The heaviest: where two components disagree on a sign, a sampled rollout can alternate
+    /// between them step by step and dither in place.
+    MostLikely,
 }
 
 /// What one rollout did.
@@ -180,7 +197,10 @@ pub fn rollout(
                 let start = Instant::now();
                 let inputs = observation_tensors(config, 1, find, Crop::Centre, &Device::Cpu)?;
                 let gmm = policy.step_gmm(&inputs, &mut state)?;
-                let action = sample_low_noise(&gmm, policy.config().gmm.low_noise_std, &mut rng)?;
+                let action = match settings.mode {
+                    ModeChoice::Sampled => sample_low_noise(&gmm, policy.config().gmm.low_noise_std, &mut rng)?,
+                    ModeChoice::MostLikely => most_likely_mode(&gmm)?,
+                };
                 policy_time += start.elapsed().as_secs_f64();
                 if let Some(s) = &mut step_signals {
                     let taken = Tensor::from_slice(&action, (1, action.len()), &Device::Cpu)?;

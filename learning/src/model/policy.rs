@@ -164,6 +164,13 @@ impl Policy {
     }
 }
 
+/// The mean of the heaviest component of the first mixture of `gmm` (`[1, modes, action_dim]`).
+pub fn most_likely_mode(gmm: &Gmm) -> Result<Vec<f32>> {
+    let logits: Vec<f32> = gmm.logits.i(0)?.to_vec1()?;
+    let mode = logits.iter().enumerate().fold(0, |best, (k, l)| if *l > logits[best] { k } else { best });
+    gmm.means.i((0, mode))?.to_vec1()
+}
+
 /// One draw from the first mixture of `gmm` (`[1, modes, action_dim]`) with every scale `std`.
 pub fn sample_low_noise(gmm: &Gmm, std: f64, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
     let weights: Vec<f64> =

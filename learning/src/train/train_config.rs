@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::eval::ModeChoice;
 use crate::model::{CoreConfig, ImageTrunk, TierConfig, TieredRnnConfig};
 use momart_sim::Layout;
 
@@ -154,6 +155,9 @@ pub struct EvalConfig {
     pub jobs: usize,
     /// Record every rollout as an episode under `out/rollouts/`.
     pub record: bool,
+    /// Which mixture component the rollouts act with (`sampled`, robomimic's, or `most-likely`).
+    #[serde(default)]
+    pub mode: ModeChoice,
 }
 
 impl TrainConfig {
@@ -219,6 +223,7 @@ impl TrainConfig {
                 horizon: 0,
                 jobs: 0,
                 record: true,
+                mode: ModeChoice::Sampled,
             },
         }
     }

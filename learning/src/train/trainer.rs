@@ -262,6 +262,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         horizon: config.eval.horizon,
         record: None,
         policy_name: out.display().to_string(),
+        mode: config.eval.mode,
     };
     let jobs = if config.eval.jobs == 0 { default_jobs() } else { config.eval.jobs };
     let mut best_score = metrics.iter().filter_map(score).fold(None, |best: Option<(f64, f64)>, s| match best {

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Device};
 use momart_learning::data::{SequenceSampler, split_by_episode};
-use momart_learning::eval::{RolloutSettings, default_jobs, evaluate, score_open_loop};
+use momart_learning::eval::{ModeChoice, RolloutSettings, default_jobs, evaluate, score_open_loop};
 use momart_learning::model::{Crop, Parameters, Policy};
 use momart_learning::train::{
     EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prepare_cache,
@@ -62,6 +62,7 @@ pub fn eval(
     horizon: u32,
     jobs: Option<usize>,
     record: Option<PathBuf>,
+    mode: ModeChoice,
 ) -> anyhow::Result<()> {
     let (policy, info) = open_checkpoint(checkpoint)?;
     let settings = RolloutSettings {
@@ -70,6 +71,7 @@ pub fn eval(
         horizon,
         record,
         policy_name: checkpoint.display().to_string(),
+        mode,
     };
     let jobs = jobs.unwrap_or_else(default_jobs);
     let start = Instant::now();

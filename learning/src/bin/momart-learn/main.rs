@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use momart_learning::data::{CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
-use momart_learning::eval::{ErrorSignal, InterventionConfig, RolloutSettings};
+use momart_learning::eval::{ErrorSignal, InterventionConfig, ModeChoice, RolloutSettings};
 use momart_learning::train::{DetectorTrainConfig, Preset, TrainConfig};
 
 mod commands;
@@ -116,6 +116,10 @@ enum Command {
         /// Record the rollouts as episodes in this folder
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Which mixture component each step acts with: sampled from the weights (robomimic's
+        /// low-noise evaluation) or the most likely
+        #[arg(long, value_enum, default_value_t = ModeChoice::Sampled)]
+        mode: ModeChoice,
         /// With this error detector (a checkpoint or a detector run's folder): roll every seed out
         /// without and, where it fires, with it, and print the paper's Table 2 row
         #[arg(long)]
@@ -219,6 +223,7 @@ fn main() -> anyhow::Result<()> {
             horizon,
             jobs,
             record,
+            mode,
             detector,
             signal,
             threshold,
@@ -229,7 +234,9 @@ fn main() -> anyhow::Result<()> {
         } => {
             let layout: momart_sim::Layout = layout.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
             match detector {
-                None => commands::eval(&checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record)?,
+                None => {
+                    commands::eval(&checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record, mode)?
+                }
                 Some(detector) => {
                     anyhow::ensure!(max_errors > 0, "--max-errors must be at least 1");
                     let intervention = InterventionConfig {
@@ -251,6 +258,7 @@ fn main() -> anyhow::Result<()> {
                         horizon,
                         record,
                         policy_name: checkpoint.display().to_string(),
+                        mode,
                     };
                     detector_commands::eval(&checkpoint, &request, &settings, episodes, seed, sample_seed, jobs)?;
                 }
