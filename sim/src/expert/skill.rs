@@ -2,7 +2,7 @@
 
 use rapier3d::prelude::*;
 
-use super::navigation::{Driving, OccupancyGrid, Pose2, base_pose2, follow};
+use super::navigation::{COARSE_STOP, Driving, FINE_STOP, OccupancyGrid, Pose2, base_pose2, follow};
 use crate::controllers::ArmController;
 use crate::env::Env;
 use crate::servo::{action_array, arm_deltas_toward};
@@ -172,7 +172,7 @@ impl Executor {
                     return f;
                 }
                 let holding = env.controllers().gripper.attached.is_some();
-                self.drive(state, env, 1.0, !holding)
+                self.drive(state, env, 1.0, COARSE_STOP, !holding)
             }
             Skill::Approach { goal, speed } => {
                 if state.path.is_none() {
@@ -185,7 +185,7 @@ impl Executor {
                 if let Some(f) = timeout(300, "approaching") {
                     return f;
                 }
-                self.drive(state, env, *speed, false)
+                self.drive(state, env, *speed, FINE_STOP, false)
             }
             Skill::Drive { distance, speed } => {
                 let [x, y, yaw] = base_pose2(env);
@@ -294,9 +294,9 @@ impl Executor {
         Progress::Act(self.action([0.0; 2], dp, dr, false, env))
     }
 
-    fn drive(&self, state: &mut SkillState, env: &Env, speed: f32, tuck: bool) -> Progress {
+    fn drive(&self, state: &mut SkillState, env: &Env, speed: f32, tolerance: [f32; 2], tuck: bool) -> Progress {
         let Some((path, yaw, reverse)) = &state.path else { return Progress::Done };
-        let driving = Driving { speed: speed * self.pace, turn_rate: 1.5 * self.pace.max(0.5) };
+        let driving = Driving { speed: speed * self.pace, turn_rate: 1.5 * self.pace.max(0.5), tolerance };
         match follow(path, &mut state.waypoint, base_pose2(env), *yaw, driving, *reverse) {
             None if env.world().bodies[env.robot().base].linvel().length() < 0.05 => Progress::Done,
             None => Progress::Act(self.hold(env)),
