@@ -5,7 +5,9 @@ use std::path::Path;
 
 use momart_learning::data::DatasetCache;
 use momart_learning::eval::{ModeChoice, OpenLoopScore, RolloutSettings, WORST_STEPS, evaluate, score_open_loop};
-use momart_learning::train::{TrainConfig, TrainProgress, epoch_dir, load_policy, saved_epochs, train};
+use momart_learning::train::{
+    TRAINED_WEIGHTS, TrainConfig, TrainProgress, epoch_dir, load_policy, saved_epochs, train,
+};
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, Layout, ObservationSpec, exercise_action};
 
@@ -140,6 +142,37 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     assert_eq!(weights(&epoch_dir(&straight, 2)), weights(&epoch_dir(&stopped, 2)), "identical weights after resume");
     let log = std::fs::read_to_string(stopped.join("metrics.jsonl")).expect("log");
     assert_eq!(log.lines().count(), 2, "the log holds each epoch once");
+
+    // With a weight average the model saved is the average, the trained weights are beside it,
+    // and a resume continues both exactly.
+    let averaged = |out: &Path, epochs| {
+        let mut config = tiny_config(&data, out, epochs);
+        config.optim.ema_decay = 0.5;
+        config
+    };
+    let (straight_avg, stopped_avg) = (dir.path().join("straight-avg"), dir.path().join("stopped-avg"));
+    let uninterrupted = run(&averaged(&straight_avg, 2), false).expect("averaged");
+    run(&averaged(&stopped_avg, 1), false).expect("first epoch");
+    let continued = run(&averaged(&stopped_avg, 2), true).expect("resume");
+    assert_eq!(weights(&epoch_dir(&straight_avg, 2)), weights(&epoch_dir(&stopped_avg, 2)));
+    let valid = |s: &momart_learning::train::TrainSummary| s.metrics.iter().map(|m| m.valid_loss).collect::<Vec<_>>();
+    assert_eq!(valid(&uninterrupted), valid(&continued));
+    let trained = |dir: &Path| {
+        let t = candle_core::safetensors::load(dir.join(TRAINED_WEIGHTS), &candle_core::Device::Cpu).expect("trained");
+        let mut v: Vec<(String, Vec<f32>)> =
+            t.into_iter().map(|(k, v)| (k, v.flatten_all().expect("flat").to_vec1().expect("vec"))).collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    let (average, weights_now) = (weights(&epoch_dir(&stopped_avg, 2)), trained(&epoch_dir(&stopped_avg, 2)));
+    assert_eq!(weights_now, trained(&epoch_dir(&straight_avg, 2)));
+    assert_ne!(average, weights_now, "the average lags the trained weights");
+    // The same trained weights as a run without the average: it only watches them.
+    assert_eq!(weights_now, weights(&epoch_dir(&straight, 2)));
+    assert!(!epoch_dir(&straight, 2).join(TRAINED_WEIGHTS).exists(), "no second copy without an average");
+    let mut bad = averaged(&dir.path().join("bad-avg"), 1);
+    bad.optim.ema_decay = 1.0;
+    assert!(run(&bad, false).expect_err("decay 1").to_string().contains("ema_decay"));
 
     // Fine-tuning from a checkpoint starts from its weights and keeps its normalisation: the
     // first epoch's loss is that of the third epoch of a continued run, not of a fresh first.

@@ -1,4 +1,5 @@
-//! Checkpoints: a folder per saved epoch with the weights (`model.safetensors`), the optimiser's
+//! Checkpoints: a folder per saved epoch with the weights (`model.safetensors`; with a weight
+//! average, the average, and the trained weights in `trained.safetensors`), the optimiser's
 //! moments (`optimizer.safetensors`) and `checkpoint.json` (the policy's shape, with the
 //! normalisation it was trained with, the training config, the epoch and its figures). A
 //! checkpoint is written under a temporary name and renamed, so a crash never leaves half of
@@ -56,8 +57,19 @@ pub fn best_dir(out: &Path) -> PathBuf {
     out.join("checkpoints").join("best")
 }
 
-/// Writes a checkpoint folder at `dir`, replacing one that is there.
-pub fn save_checkpoint(dir: &Path, info: &impl Serialize, params: &Parameters, adam: &Adam) -> anyhow::Result<()> {
+/// The trained weights of a run that averages them (`model.safetensors` then holds the average):
+/// what a resume continues from.
+pub const TRAINED_WEIGHTS: &str = "trained.safetensors";
+
+/// Writes a checkpoint folder at `dir`, replacing one that is there: `params` as the model and,
+/// where they differ (a run that averages its weights), `trained` as the weights Adam steps.
+pub fn save_checkpoint(
+    dir: &Path,
+    info: &impl Serialize,
+    params: &Parameters,
+    trained: Option<&Parameters>,
+    adam: &Adam,
+) -> anyhow::Result<()> {
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint");
     let partial = dir.with_file_name(format!("{name}.partial"));
     if partial.exists() {
@@ -65,6 +77,9 @@ pub fn save_checkpoint(dir: &Path, info: &impl Serialize, params: &Parameters, a
     }
     std::fs::create_dir_all(&partial)?;
     params.save(&partial.join("model.safetensors"))?;
+    if let Some(trained) = trained {
+        trained.save(&partial.join(TRAINED_WEIGHTS))?;
+    }
     adam.save(&partial.join("optimizer.safetensors"))?;
     std::fs::write(partial.join("checkpoint.json"), serde_json::to_vec_pretty(info)?)?;
     // The old folder moves aside before the new one takes its name, so a crash leaves one whole

@@ -241,12 +241,12 @@ pub fn train_detector(
             valid_error_p99: m.valid_error_p99,
         };
         if epoch.is_multiple_of(config.checkpoints.every) || epoch == config.optim.epochs {
-            save_checkpoint(&epoch_dir(out, epoch), &info, &params, &adam)?;
+            save_checkpoint(&epoch_dir(out, epoch), &info, &params, None, &adam)?;
         }
         let error = reconstruction_score(&m);
         if error < best_error {
             best_error = error;
-            save_checkpoint(&best_dir(out), &info, &params, &adam)?;
+            save_checkpoint(&best_dir(out), &info, &params, None, &adam)?;
         }
         metrics.push(m.clone());
         write_detector_plots(out, &metrics)?;

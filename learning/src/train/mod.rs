@@ -9,11 +9,12 @@ mod plots;
 mod run_folder;
 mod train_config;
 mod trainer;
+mod weight_average;
 
 pub use adam::Adam;
 pub use checkpoint::{
-    CheckpointInfo, DetectorCheckpointInfo, best_dir, checkpoint_dir, epoch_dir, load_detector, load_policy,
-    read_checkpoint_info, read_detector_info, save_checkpoint, saved_epochs,
+    CheckpointInfo, DetectorCheckpointInfo, TRAINED_WEIGHTS, best_dir, checkpoint_dir, epoch_dir, load_detector,
+    load_policy, read_checkpoint_info, read_detector_info, save_checkpoint, saved_epochs,
 };
 pub use detector_config::{DetectorDataConfig, DetectorOptimConfig, DetectorTrainConfig};
 pub use detector_trainer::{
@@ -28,3 +29,4 @@ pub use trainer::{
     EpochMetrics, TrainProgress, TrainSummary, batch_tensors, best_three_mean, open_checkpoint, policy_config,
     prepare_cache, train,
 };
+pub use weight_average::WeightAverage;

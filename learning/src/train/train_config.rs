@@ -125,6 +125,11 @@ pub struct OptimConfig {
     pub epochs: usize,
     /// Gradient steps per epoch (robomimic's `epoch_every_n_steps`).
     pub steps_per_epoch: usize,
+    /// Decay of an exponential moving average of the weights, which evaluation, validation and
+    /// the saved model then use (0: none, robomimic's way; 0.999 averages over about a thousand
+    /// steps).
+    #[serde(default)]
+    pub ema_decay: f64,
 }
 
 /// When checkpoints are written.
@@ -213,6 +218,7 @@ impl TrainConfig {
                 lr: 1e-4,
                 epochs: if paper { 600 } else { 100 },
                 steps_per_epoch: if paper { 500 } else { 200 },
+                ema_decay: 0.0,
             },
             checkpoints: CheckpointConfig { every: if paper { 50 } else { 10 } },
             eval: EvalConfig {
@@ -256,6 +262,11 @@ impl TrainConfig {
         anyhow::ensure!(d.seq_len > 0 && d.batch > 0, "data.seq_len and data.batch must be at least 1");
         anyhow::ensure!(self.optim.lr > 0.0 && self.optim.lr.is_finite(), "optim.lr must be a positive number");
         anyhow::ensure!(self.optim.steps_per_epoch > 0, "optim.steps_per_epoch must be at least 1");
+        anyhow::ensure!(
+            (0.0..1.0).contains(&self.optim.ema_decay),
+            "optim.ema_decay must be in [0, 1) (0: no average), not {}",
+            self.optim.ema_decay
+        );
         anyhow::ensure!(self.checkpoints.every > 0, "checkpoints.every must be at least 1");
         anyhow::ensure!(self.model.gmm_modes > 0, "model.gmm_modes must be at least 1");
         // A recurrent state run past the window length meets states training never produced.

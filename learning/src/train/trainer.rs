@@ -8,16 +8,18 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use anyhow::Context as _;
 use candle_core::{DType, Device, Tensor};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::adam::Adam;
-use super::checkpoint::{CheckpointInfo, best_dir, epoch_dir, load_policy, save_checkpoint};
+use super::checkpoint::{CheckpointInfo, TRAINED_WEIGHTS, best_dir, epoch_dir, load_policy, save_checkpoint};
 use super::plots::write_plots;
 use super::run_folder::{EpochRecord, RunStart, begin_epochs, epoch_bar, epoch_seed, start_run};
 use super::train_config::TrainConfig;
+use super::weight_average::WeightAverage;
 use crate::data::{Batch, CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
 use crate::eval::{RolloutSettings, default_jobs, evaluate, rollout_dir};
 use crate::model::{
@@ -209,6 +211,14 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let params = Parameters::seeded(config.seed, DType::F32, &device);
     let policy = Policy::new(&policy_config, params.var_builder())?;
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
+    // With a weight average, a second copy of the network holds it.
+    let averaged = if config.optim.ema_decay > 0.0 {
+        let params = Parameters::seeded(config.seed, DType::F32, &device);
+        let policy = Policy::new(&policy_config, params.var_builder())?;
+        Some((params, policy))
+    } else {
+        None
+    };
     let config_toml = config.to_toml()?;
 
     let same_run = |dir: &Path| -> anyhow::Result<()> {
@@ -247,6 +257,27 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         &mut |m| on_note(m),
     )?;
 
+    let average = match &averaged {
+        Some((average_params, _)) => {
+            let average = WeightAverage::new(&params, average_params, config.optim.ema_decay)?;
+            if start_epoch > 1 {
+                // Resumed: the model loaded is the saved average; Adam continues the trained
+                // weights saved beside it.
+                let dir = epoch_dir(out, start_epoch - 1);
+                params
+                    .load(&dir.join(TRAINED_WEIGHTS))
+                    .with_context(|| format!("{} has no trained weights beside its average", dir.display()))?;
+            }
+            Some(average)
+        }
+        None => None,
+    };
+    // What is validated, evaluated and saved as the model.
+    let (model, model_params, trained) = match &averaged {
+        Some((p, policy)) => (policy, p, Some(&params)),
+        None => (&policy, &params, None),
+    };
+
     let (train_episodes, valid_episodes) = split_by_episode(&cache, config.data.valid_every, config.seed);
     let mut keys: Vec<&str> = vec!["actions"];
     keys.extend(config.data.observations.iter().map(String::as_str));
@@ -284,6 +315,9 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             let loss = policy.loss(&inputs, &actions, true)?;
             let grads = loss.backward()?;
             adam.step(&grads)?;
+            if let Some(average) = &average {
+                average.update()?;
+            }
             let value = f64::from(loss.to_scalar::<f32>()?);
             anyhow::ensure!(value.is_finite(), "the loss is {value} at epoch {epoch}, step {step}: training diverged");
             loss_sum += value;
@@ -306,7 +340,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
                 for _ in 0..config.data.valid_batches.max(1) {
                     let batch = sampler.next_batch(&cache, config.data.batch)?;
                     let (inputs, actions) = batch_tensors(&policy_config, &batch, Crop::Centre, &device)?;
-                    sum += f64::from(policy.loss(&inputs, &actions, false)?.to_scalar::<f32>()?);
+                    sum += f64::from(model.loss(&inputs, &actions, false)?.to_scalar::<f32>()?);
                 }
                 Some(sum / config.data.valid_batches.max(1) as f64)
             }
@@ -333,7 +367,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             };
             let seed = epoch_seed(config.seed, epoch, 4);
             // A failed evaluation is reported, not allowed to end the run and lose its training.
-            match evaluate(&policy, &settings, config.eval.first_seed, config.eval.episodes, seed, jobs, &|_| {}) {
+            match evaluate(model, &settings, config.eval.first_seed, config.eval.episodes, seed, jobs, &|_| {}) {
                 Ok(evaluation) => {
                     m.success_rate = Some(evaluation.success_rate());
                     m.mean_steps = Some(evaluation.mean_steps());
@@ -353,13 +387,13 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             success_rate: m.success_rate,
         };
         if epoch.is_multiple_of(config.checkpoints.every) || last {
-            save_checkpoint(&epoch_dir(out, epoch), &info, &params, &adam)?;
+            save_checkpoint(&epoch_dir(out, epoch), &info, model_params, trained, &adam)?;
         }
         if let Some(s) = score(&m)
             && best_score.is_none_or(|b| s > b)
         {
             best_score = Some(s);
-            save_checkpoint(&best_dir(out), &info, &params, &adam)?;
+            save_checkpoint(&best_dir(out), &info, model_params, trained, &adam)?;
         }
         metrics.push(m.clone());
         write_plots(out, &metrics)?;
