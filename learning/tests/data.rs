@@ -86,7 +86,7 @@ fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
         let arrays = observation_arrays(&data, 0..episode.steps as usize);
         let array = arrays.iter().find(|a| a.name == "object_in_base").expect("object_in_base");
         let KeyValues::F32(values) = &array.values else { panic!("f32") };
-        values.chunks_exact(7).for_each(|step| expected.push(step));
+        values.chunks_exact(9).for_each(|step| expected.push(step));
     }
     let (stats, expected) = (&cache.header().stats["object_in_base"], expected.finish());
     assert_eq!(stats.count, header.total_steps);

@@ -8,7 +8,7 @@ use momart_sim::ACTION_DIM;
 use momart_sim::dataset::KeyValues;
 
 use crate::data::{Batch, DatasetCache, key_values};
-use crate::model::{Crop, Policy, observation_tensors};
+use crate::model::{Crop, Policy, most_likely_component, observation_tensors};
 
 /// One episode's open-loop fit.
 #[derive(Clone, Debug, PartialEq)]
@@ -64,8 +64,8 @@ pub fn score_open_loop(
             nll += step_nll;
             per_step.push((t, step_nll));
             let weights: Vec<f32> = candle_nn::ops::softmax(&gmm.logits.i(0)?, 0)?.to_vec1()?;
-            let (mode, &w) = weights.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap_or((0, &1.0));
-            weight += f64::from(w);
+            let mode = most_likely_component(&gmm)?;
+            weight += f64::from(weights[mode]);
             let mean: Vec<f32> = gmm.means.i((0, mode))?.to_vec1()?;
             for (err, (m, r)) in error.iter_mut().zip(mean.iter().zip(recorded)) {
                 *err += f64::from((m - r).abs());

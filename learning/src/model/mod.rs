@@ -30,7 +30,9 @@ pub use mlp::Mlp;
 pub use observation_encoder::{InputKind, ObservationEncoder, ObservationEncoderConfig, ObservationInput};
 pub use observation_tensors::{Crop, MIN_STD, observation_tensors};
 pub use parameters::Parameters;
-pub use policy::{CoreConfig, Policy, PolicyConfig, PolicyState, most_likely_mode, sample_low_noise};
+pub use policy::{
+    CoreConfig, Policy, PolicyConfig, PolicyState, most_likely_component, most_likely_mode, sample_low_noise,
+};
 pub use recurrent::{LstmStates, StackedLstm};
 pub use resnet18::{RESNET18_CHANNELS, ResNet18};
 pub use scan_encoder::ScanEncoder;

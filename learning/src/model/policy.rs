@@ -164,11 +164,16 @@ impl Policy {
     }
 }
 
-/// The mean of the heaviest component of the first mixture of `gmm` (`[1, modes, action_dim]`).
-pub fn most_likely_mode(gmm: &Gmm) -> Result<Vec<f32>> {
+/// The heaviest component of the first mixture of `gmm` (`[1, modes, action_dim]`), the first
+/// of equals.
+pub fn most_likely_component(gmm: &Gmm) -> Result<usize> {
     let logits: Vec<f32> = gmm.logits.i(0)?.to_vec1()?;
-    let mode = logits.iter().enumerate().fold(0, |best, (k, l)| if *l > logits[best] { k } else { best });
-    gmm.means.i((0, mode))?.to_vec1()
+    Ok(logits.iter().enumerate().fold(0, |best, (k, l)| if *l > logits[best] { k } else { best }))
+}
+
+/// The mean of the heaviest component of the first mixture of `gmm`.
+pub fn most_likely_mode(gmm: &Gmm) -> Result<Vec<f32>> {
+    gmm.means.i((0, most_likely_component(gmm)?))?.to_vec1()
 }
 
 /// One draw from the first mixture of `gmm` (`[1, modes, action_dim]`) with every scale `std`.

@@ -117,10 +117,8 @@ pub fn policy_config(config: &TrainConfig, cache: &DatasetCache) -> anyhow::Resu
     for name in &config.data.observations {
         let key = cache.key(name)?;
         let stats = |name: &str| -> anyhow::Result<(Vec<f32>, Vec<f32>)> {
-            let s = header
-                .stats
-                .get(name)
-                .ok_or_else(|| anyhow::anyhow!("the dataset index has no statistics for `{name}`"))?;
+            let s =
+                header.stats.get(name).ok_or_else(|| anyhow::anyhow!("the cache has no statistics for `{name}`"))?;
             Ok((s.mean.iter().map(|&x| x as f32).collect(), s.std.iter().map(|&x| x as f32).collect()))
         };
         let kind = match (key.dtype, key.shape.as_slice()) {
@@ -261,8 +259,8 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         Some((average_params, _)) => {
             let average = WeightAverage::new(&params, average_params, config.optim.ema_decay)?;
             if start_epoch > 1 {
-                // Resumed: the model loaded is the saved average; Adam continues the trained
-                // weights saved beside it.
+                // Resumed: the model loaded is the saved average, which `new` copied into the
+                // average; Adam continues the trained weights saved beside it.
                 let dir = epoch_dir(out, start_epoch - 1);
                 params
                     .load(&dir.join(TRAINED_WEIGHTS))
@@ -316,7 +314,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             let grads = loss.backward()?;
             adam.step(&grads)?;
             if let Some(average) = &average {
-                average.update()?;
+                average.update(adam.steps())?;
             }
             let value = f64::from(loss.to_scalar::<f32>()?);
             anyhow::ensure!(value.is_finite(), "the loss is {value} at epoch {epoch}, step {step}: training diverged");

@@ -1,8 +1,12 @@
 //! An exponential moving average of the weights (Polyak averaging), as Diffusion Policy and most
-//! recent behaviour cloning train: `average = decay * average + (1 - decay) * weights` after every
-//! step. Evaluation, validation and the saved model use the average; the optimiser steps the
+//! recent behaviour cloning train: `average = d * average + (1 - d) * weights` after every step,
+//! with diffusers' warm-up `d = min(decay, (1 + t) / (10 + t))` at step `t`, so that the first
+//! epochs' average is not mostly the random initial weights. Evaluation, validation and the saved model use the average; the optimiser steps the
 //! weights. Successive checkpoints of one run can act very differently where the policy must
 //! decide between two behaviours (stop turning, raise the arm); the average moves less.
+//!
+//! Batch-norm running statistics (the ResNet-18 trunk) are averaged like the weights; Diffusion
+//! Policy copies them instead. Either follows the trained network's.
 
 use candle_core::{Result, Var};
 
@@ -47,10 +51,12 @@ impl WeightAverage {
         Ok(())
     }
 
-    /// Moves the average toward the trained weights, after a step.
-    pub fn update(&self) -> Result<()> {
+    /// Moves the average toward the trained weights after optimiser step `step` (1-based).
+    pub fn update(&self, step: u64) -> Result<()> {
+        let t = step as f64;
+        let decay = self.decay.min((1.0 + t) / (10.0 + t));
         for (trained, average) in &self.pairs {
-            let next = ((average.as_tensor() * self.decay)? + (trained.as_tensor() * (1.0 - self.decay))?)?;
+            let next = ((average.as_tensor() * decay)? + (trained.as_tensor() * (1.0 - decay))?)?;
             average.set(&next)?;
         }
         Ok(())

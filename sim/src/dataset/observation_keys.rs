@@ -54,7 +54,7 @@ pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
 
 /// The observation keys an episode holds, in this order: `rgb`, `rgb_wrist` (u8 `h x w x 3`),
 /// `depth`, `depth_wrist` (f32 `h x w x 1`, metres / [`DEPTH_RANGE_M`] clipped to [0, 1]), `scan`
-/// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7), `object_in_base` (7,
+/// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7), `object_in_base` (9,
 /// derived from `object` and `gt_nav`: no recording stores it). Camera and scan keys are left out
 /// when the episode has none. `steps` indexes observations; `actions` over `steps` needs
 /// `steps.end <= episode.steps()`.
@@ -103,7 +103,7 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
         ("proprio_nav", 2, |o| o.proprio.base_velocity.to_vec()),
         ("gt_nav", 4, |o| o.gt_nav().to_vec()),
         ("object", 7, |o| o.object.to_vec()),
-        ("object_in_base", 7, |o| o.object_in_base().to_vec()),
+        ("object_in_base", 9, |o| o.object_in_base().to_vec()),
     ];
     for (name, dim, value) in lowdim_keys {
         let values = lowdim.iter().flat_map(value).collect();

@@ -67,20 +67,23 @@ impl LowDimRecord {
     }
 
     /// The bowl's pose in the base frame (`object_in_base`): position (x forward, y left, z its
-    /// height above the floor) and quaternion (x, y, z, w), zeros where there is none. The arm's
-    /// commands and the end effector's pose (`proprio`) are in the base frame, so a grasp is a
-    /// difference of two inputs here, where from `object` and `gt_nav` it is a rotation by yaw.
-    pub fn object_in_base(&self) -> [f32; 7] {
+    /// height above the floor), then the first two columns of its rotation matrix in that frame,
+    /// zeros where there is none. The arm's commands and the end effector's pose (`proprio`) are
+    /// in the base frame, so reaching for the bowl is a difference of two inputs here (up to the
+    /// base's constant height), where from `object` and `gt_nav` it is a rotation by yaw. The
+    /// two columns, not a quaternion: a quaternion's sign would jump whenever the base turns
+    /// through west (its yaw through ±π), a jump in the network's input for the same pose.
+    pub fn object_in_base(&self) -> [f32; 9] {
         if self.object == [0.0; 7] {
-            return [0.0; 7];
+            return [0.0; 9];
         }
         let [bx, by, yaw] = self.base_pose;
         let [x, y, z, qx, qy, qz, qw] = self.object;
         let (dx, dy) = (x - bx, y - by);
         let (s, c) = yaw.sin_cos();
-        let base = Rotation::from_rotation_z(yaw);
-        let q = base.inverse() * Rotation::from_xyzw(qx, qy, qz, qw).normalize();
-        [c * dx + s * dy, -s * dx + c * dy, z, q.x, q.y, q.z, q.w]
+        let q = Rotation::from_rotation_z(-yaw) * Rotation::from_xyzw(qx, qy, qz, qw).normalize();
+        let (a, b) = (q * rapier3d::math::Vector::X, q * rapier3d::math::Vector::Y);
+        [c * dx + s * dy, -s * dx + c * dy, z, a.x, a.y, a.z, b.x, b.y, b.z]
     }
 }
 

@@ -199,16 +199,25 @@ pub struct Driving {
     pub speed: f32,
     /// Turn rate limit (rad/s).
     pub turn_rate: f32,
-    /// How close to the goal counts as there (m), and to its yaw (rad).
-    pub tolerance: [f32; 2],
+    /// How close to the goal counts as there.
+    pub stop: StopTolerance,
+}
+
+/// How close to a goal pose counts as there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StopTolerance {
+    /// Distance from its point (m).
+    pub position: f32,
+    /// Difference from its yaw (rad).
+    pub yaw: f32,
 }
 
 /// Where a pose is only a place to set off from (the staging pose in front of a landmark), a
 /// coarse stop: a cloned policy that must stop within a few centimetres dithers between the
 /// expert's small corrections (forward, reverse, turn) instead of stopping.
-pub const COARSE_STOP: [f32; 2] = [0.08, 0.05];
+pub const COARSE_STOP: StopTolerance = StopTolerance { position: 0.08, yaw: 0.05 };
 /// Where the pose itself matters (the standoff a hand works from).
-pub const FINE_STOP: [f32; 2] = [0.03, 0.025];
+pub const FINE_STOP: StopTolerance = StopTolerance { position: 0.03, yaw: 0.025 };
 
 /// The base command `(v, w)` in m/s and rad/s that follows `path` from `pose`, heading for
 /// waypoint `next` (advanced as waypoints are reached); `None` once the last point is reached and
@@ -222,13 +231,12 @@ pub fn follow(
     reverse: bool,
 ) -> Option<[f32; 2]> {
     const LOOKAHEAD: f32 = 0.3;
-    let [position_tolerance, yaw_tolerance] = driving.tolerance;
     let [x, y, yaw] = pose;
     let goal = path[path.len() - 1];
     let to_goal = (goal[0] - x).hypot(goal[1] - y);
-    if to_goal < position_tolerance {
+    if to_goal < driving.stop.position {
         let e = wrap(final_yaw - yaw);
-        if e.abs() < yaw_tolerance {
+        if e.abs() < driving.stop.yaw {
             return None;
         }
         return Some([0.0, (2.5 * e).clamp(-driving.turn_rate, driving.turn_rate)]);

@@ -2,7 +2,7 @@
 
 use rapier3d::prelude::*;
 
-use super::navigation::{COARSE_STOP, Driving, FINE_STOP, OccupancyGrid, Pose2, base_pose2, follow};
+use super::navigation::{COARSE_STOP, Driving, FINE_STOP, OccupancyGrid, Pose2, StopTolerance, base_pose2, follow};
 use crate::controllers::ArmController;
 use crate::env::Env;
 use crate::servo::{action_array, arm_deltas_toward};
@@ -294,9 +294,9 @@ impl Executor {
         Progress::Act(self.action([0.0; 2], dp, dr, false, env))
     }
 
-    fn drive(&self, state: &mut SkillState, env: &Env, speed: f32, tolerance: [f32; 2], tuck: bool) -> Progress {
+    fn drive(&self, state: &mut SkillState, env: &Env, speed: f32, stop: StopTolerance, tuck: bool) -> Progress {
         let Some((path, yaw, reverse)) = &state.path else { return Progress::Done };
-        let driving = Driving { speed: speed * self.pace, turn_rate: 1.5 * self.pace.max(0.5), tolerance };
+        let driving = Driving { speed: speed * self.pace, turn_rate: 1.5 * self.pace.max(0.5), stop };
         match follow(path, &mut state.waypoint, base_pose2(env), *yaw, driving, *reverse) {
             None if env.world().bodies[env.robot().base].linvel().length() < 0.05 => Progress::Done,
             None => Progress::Act(self.hold(env)),

@@ -86,10 +86,11 @@ pub fn eval(
         );
     })?;
     println!(
-        "{} {} (epoch {}): success {:.1}% of {} rollouts, mean length {:.0} steps, policy {:.2} ms/step, {:.1} min on {jobs} threads",
+        "{} {} (epoch {}, {:?} mode): success {:.1}% of {} rollouts, mean length {:.0} steps, policy {:.2} ms/step, {:.1} min on {jobs} threads",
         settings.task,
         layout,
         info.epoch,
+        settings.mode,
         100.0 * evaluation.success_rate(),
         evaluation.rollouts.len(),
         evaluation.mean_steps(),
