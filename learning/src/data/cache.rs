@@ -23,8 +23,11 @@ use serde::{Deserialize, Serialize};
 use super::{DataError, DataResult};
 
 const MAGIC: &[u8; 12] = b"MOMARTCACHE\0";
-/// The version of the layout this code writes and reads.
-pub const CACHE_VERSION: u32 = 2;
+/// The version of the layout, and of the keys' definitions, this code writes and reads: a cache
+/// of an older definition of a key would be read as the new one, so a change to a key (its
+/// shape or what it holds) bumps it. 3: `object_in_base` (its first form, a 7-wide pose with a
+/// quaternion, was cached by version 2 builds).
+pub const CACHE_VERSION: u32 = 3;
 const ALIGN: u64 = 64;
 
 /// One episode of the cache.
