@@ -79,8 +79,12 @@ fn run(config: &TrainConfig, resume: bool) -> anyhow::Result<momart_learning::tr
 }
 
 fn weights(dir: &Path) -> Vec<(String, Vec<f32>)> {
-    let tensors =
-        candle_core::safetensors::load(dir.join("model.safetensors"), &candle_core::Device::Cpu).expect("load");
+    weights_in(dir, "model.safetensors")
+}
+
+/// The tensors of `dir/file`, sorted by name.
+fn weights_in(dir: &Path, file: &str) -> Vec<(String, Vec<f32>)> {
+    let tensors = candle_core::safetensors::load(dir.join(file), &candle_core::Device::Cpu).expect("load");
     let mut out: Vec<(String, Vec<f32>)> =
         tensors.into_iter().map(|(k, v)| (k, v.flatten_all().expect("flat").to_vec1().expect("vec"))).collect();
     out.sort_by(|a, b| a.0.cmp(&b.0));
@@ -157,13 +161,7 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     assert_eq!(weights(&epoch_dir(&straight_avg, 2)), weights(&epoch_dir(&stopped_avg, 2)));
     let valid = |s: &momart_learning::train::TrainSummary| s.metrics.iter().map(|m| m.valid_loss).collect::<Vec<_>>();
     assert_eq!(valid(&uninterrupted), valid(&continued));
-    let trained = |dir: &Path| {
-        let t = candle_core::safetensors::load(dir.join(TRAINED_WEIGHTS), &candle_core::Device::Cpu).expect("trained");
-        let mut v: Vec<(String, Vec<f32>)> =
-            t.into_iter().map(|(k, v)| (k, v.flatten_all().expect("flat").to_vec1().expect("vec"))).collect();
-        v.sort_by(|a, b| a.0.cmp(&b.0));
-        v
-    };
+    let trained = |dir: &Path| weights_in(dir, TRAINED_WEIGHTS);
     let (average, weights_now) = (weights(&epoch_dir(&stopped_avg, 2)), trained(&epoch_dir(&stopped_avg, 2)));
     assert_eq!(weights_now, trained(&epoch_dir(&straight_avg, 2)));
     assert_ne!(average, weights_now, "the average lags the trained weights");

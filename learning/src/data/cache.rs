@@ -98,6 +98,17 @@ fn episode_files(dir: &Path) -> DataResult<BTreeMap<String, u64>> {
     Ok(files)
 }
 
+/// The file's start: magic, version, the header's length and JSON, zeros up to `data_start`.
+fn head_bytes(json: &[u8], data_start: u64) -> Vec<u8> {
+    let mut head = Vec::with_capacity(data_start as usize);
+    head.extend_from_slice(MAGIC);
+    head.extend_from_slice(&CACHE_VERSION.to_le_bytes());
+    head.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    head.extend_from_slice(json);
+    head.resize(data_start as usize, 0);
+    head
+}
+
 /// An open cache file.
 #[derive(Debug)]
 pub struct DatasetCache {
@@ -266,13 +277,7 @@ pub fn build_cache(
     };
     let partial = out.with_extension("partial");
     let file = File::create(&partial).map_err(io("cannot create", &partial))?;
-    let mut head = Vec::with_capacity(data_start as usize);
-    head.extend_from_slice(MAGIC);
-    head.extend_from_slice(&CACHE_VERSION.to_le_bytes());
-    head.extend_from_slice(&(json.len() as u64).to_le_bytes());
-    head.extend_from_slice(&json);
-    head.resize(data_start as usize, 0);
-    file.write_all_at(&head, 0).map_err(io("cannot write", &partial))?;
+    file.write_all_at(&head_bytes(&json, data_start), 0).map_err(io("cannot write", &partial))?;
     let mut first = Some(first);
     let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
     for (episode, entry) in header.episodes.iter().zip(&entries) {
@@ -326,11 +331,7 @@ pub fn build_cache(
         if (MAGIC.len() + 12 + json.len()) as u64 > data_start {
             return Err(DataError::Usage("the cache header outgrew the room reserved for it".into()));
         }
-        head.truncate(MAGIC.len() + 4);
-        head.extend_from_slice(&(json.len() as u64).to_le_bytes());
-        head.extend_from_slice(&json);
-        head.resize(data_start as usize, 0);
-        file.write_all_at(&head, 0).map_err(io("cannot write", &partial))?;
+        file.write_all_at(&head_bytes(&json, data_start), 0).map_err(io("cannot write", &partial))?;
     }
     let end = header.keys.last().map_or(data_start, |k| k.offset + k.frame_bytes * total);
     file.set_len(end).map_err(io("cannot write", &partial))?;
