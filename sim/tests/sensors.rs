@@ -95,3 +95,30 @@ fn the_bowl_in_the_base_frame_is_its_world_pose_seen_from_the_base() {
     let (a, b) = (west.object_in_base(), east_of_wrap.object_in_base());
     assert!(a.iter().zip(&b).all(|(a, b)| (a - b).abs() < 1e-3), "{a:?} against {b:?}");
 }
+
+#[test]
+fn the_articulations_are_how_far_each_part_is_open() {
+    use momart_sim::episode::{ARTICULATED_PARTS, LowDimRecord};
+    let mut config = EnvConfig::new("table-setup-from-dishwasher");
+    config.observe.cameras = false;
+    let mut env = Env::new(config, 3).unwrap();
+    let closed = LowDimRecord::of(&env).articulations.unwrap();
+    assert!(closed.iter().all(|f| f.abs() < 0.02), "everything starts closed: {closed:?}");
+    let opened = [0.5, 1.0, 0.0, 0.25, 0.75];
+    for (name, fraction) in ARTICULATED_PARTS.iter().zip(opened) {
+        let a = env.scene().articulation(name).unwrap().clone();
+        a.set_opening(env.world_mut(), a.range[0] + fraction * (a.range[1] - a.range[0]));
+    }
+    let record = LowDimRecord::of(&env);
+    let got = record.articulations.unwrap();
+    for (i, (g, e)) in got.iter().zip(opened).enumerate() {
+        assert!((g - e).abs() < 1e-3, "{}: {g}, expected {e}", ARTICULATED_PARTS[i]);
+    }
+
+    // A record written before the key existed reads without it, and so gives no such key.
+    let mut json: serde_json::Value = serde_json::to_value(&record).unwrap();
+    json.as_object_mut().unwrap().remove("articulations");
+    let old: LowDimRecord = serde_json::from_value(json).unwrap();
+    assert_eq!(old.articulations, None);
+    assert!(!serde_json::to_string(&old).unwrap().contains("articulations"));
+}

@@ -70,7 +70,7 @@ pub struct DatasetIndex {
     /// Totals.
     pub summary: DatasetSummary,
     /// Per-key statistics over every step of every episode (`actions`, `proprio`,
-    /// `proprio_nav`, `gt_nav`, `object`, `scan`), for normalisation.
+    /// `proprio_nav`, `gt_nav`, `object`, `articulations`, `scan`), for normalisation.
     pub stats: BTreeMap<String, KeyStats>,
     /// Successful episodes only, as trainers that keep only successes see them.
     pub success_stats: BTreeMap<String, KeyStats>,

@@ -55,8 +55,9 @@ pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
 /// The observation keys an episode holds, in this order: `rgb`, `rgb_wrist` (u8 `h x w x 3`),
 /// `depth`, `depth_wrist` (f32 `h x w x 1`, metres / [`DEPTH_RANGE_M`] clipped to [0, 1]), `scan`
 /// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7), `object_in_base` (9,
-/// derived from `object` and `gt_nav`: no recording stores it). Camera and scan keys are left out
-/// when the episode has none. `steps` indexes observations; `actions` over `steps` needs
+/// derived from `object` and `gt_nav`: no recording stores it), `articulations` (5, see
+/// [`crate::episode::ARTICULATED_PARTS`]). Camera, scan and articulation keys are left out when the
+/// episode has none (articulations: recorded before they were). `steps` indexes observations; `actions` over `steps` needs
 /// `steps.end <= episode.steps()`.
 pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
     fn window<'a, T>(all: &'a [T], steps: &Range<usize>) -> &'a [T] {
@@ -108,6 +109,11 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
     for (name, dim, value) in lowdim_keys {
         let values = lowdim.iter().flat_map(value).collect();
         keys.push(KeyArray { name, shape: vec![dim], values: KeyValues::F32(values) });
+    }
+    let articulations: Option<Vec<[f32; 5]>> = lowdim.iter().map(|o| o.articulations).collect();
+    if let Some(articulations) = articulations.filter(|a| !a.is_empty()) {
+        let values = articulations.into_iter().flatten().collect();
+        keys.push(KeyArray { name: "articulations", shape: vec![5], values: KeyValues::F32(values) });
     }
     keys
 }

@@ -25,7 +25,18 @@ pub struct LowDimRecord {
     /// The bowl's position and quaternion (x, y, z, w) in the world, zeros where there is none.
     /// Privileged: `object`.
     pub object: [f32; 7],
+    /// How far each of [`ARTICULATED_PARTS`] is open, as a fraction of its range (0 closed, 1
+    /// fully open; zero where the scene lacks it). Privileged: `articulations`. Absent from
+    /// episodes recorded before it was added, which then have no such key.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub articulations: Option<[f32; 5]>,
 }
+
+/// The parts whose openings `articulations` holds, in its order. The bowl's position says where
+/// it is, but not whether the door in front of it is open: without these, the state at a staging
+/// pose before the door is opened and after the tray is pulled out are the same.
+pub const ARTICULATED_PARTS: [&str; 5] =
+    [names::DISHWASHER_DOOR, names::DISHWASHER_TRAY, names::DRAWER_TOP, names::DRAWER_MIDDLE, names::DRAWER_BOTTOM];
 
 impl LowDimRecord {
     /// The env's low-dimensional state now.
@@ -49,6 +60,10 @@ impl LowDimRecord {
             proprio,
             base_pose: [base.translation.x, base.translation.y, forward.y.atan2(forward.x)],
             object,
+            articulations: Some(
+                ARTICULATED_PARTS
+                    .map(|name| env.scene().articulation(name).map_or(0.0, |a| a.open_fraction(env.world()))),
+            ),
         }
     }
 
@@ -58,6 +73,9 @@ impl LowDimRecord {
         stats.push("proprio_nav", &self.proprio.base_velocity);
         stats.push("gt_nav", &self.gt_nav());
         stats.push("object", &self.object);
+        if let Some(articulations) = &self.articulations {
+            stats.push("articulations", articulations);
+        }
     }
 
     /// robomimic's `gt_nav`: x, y, sin yaw, cos yaw.

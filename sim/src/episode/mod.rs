@@ -18,7 +18,7 @@ pub mod topics;
 mod writer;
 
 pub use error::{EpisodeError, EpisodeResult};
-pub use messages::{ActionRecord, LowDimRecord, OperatorInputRecord, StageRecord};
+pub use messages::{ARTICULATED_PARTS, ActionRecord, LowDimRecord, OperatorInputRecord, StageRecord};
 pub use metadata::{EpisodeHeader, EpisodeMetadata, EpisodeOutcome, EpisodeStatus, Source};
 pub use reader::{EpisodeData, read_episode, read_episode_without_cameras, read_metadata};
 pub use recover::{Recovery, recover_partial};
