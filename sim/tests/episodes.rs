@@ -211,7 +211,7 @@ fn sink_episode() -> &'static Path {
 }
 
 #[test]
-fn an_expert_with_action_noise_is_recorded_as_applied_and_says_so() {
+fn an_expert_with_action_noise_is_recorded_as_applied_labelled_as_intended_and_says_so() {
     let dir = tempdir();
     let noise = ActionNoise::new(0.02, 0.8).expect("noise");
     let collect_into = |out: PathBuf| {
@@ -243,6 +243,23 @@ fn an_expert_with_action_noise_is_recorded_as_applied_and_says_so() {
     let (a, b) = (noisy.actions[0].action, clean.actions[0].action);
     assert!((0..8).all(|i| a[i] != b[i] && (a[i] - b[i]).abs() < 0.1), "{a:?} against {b:?}");
     assert_eq!(a[8..], b[8..]);
+
+    // Every step keeps what the expert meant: at the first step (the same state as the clean
+    // run's) that is the clean expert's action. It is the label training and the export read.
+    assert!(noisy.actions.iter().all(|r| r.intended.is_some()), "every noisy step has its intended action");
+    assert_eq!(noisy.actions[0].intended, Some(b));
+    assert!(clean.actions.iter().all(|r| r.intended.is_none()), "a noise-free expert records none");
+    let labels = dataset::action_array(&noisy, 0..noisy.actions.len());
+    let intended: Vec<f32> = noisy.actions.iter().flat_map(|r| r.intended.expect("intended")).collect();
+    assert_eq!(labels.values, dataset::KeyValues::F32(intended));
+    let clean_labels = dataset::action_array(&clean, 0..clean.actions.len());
+    let applied: Vec<f32> = clean.actions.iter().flat_map(|r| r.action).collect();
+    assert_eq!(clean_labels.values, dataset::KeyValues::F32(applied));
+    // Drawing the cameras again keeps the labels.
+    let rendered = dir.path().join("rendered.mcap");
+    let camera = noisy.metadata.header.env_config.camera;
+    assert!(dataset::render_replay(&noisy, camera, &rendered).expect("render").verified());
+    assert_eq!(read_episode(&rendered).expect("read").actions, noisy.actions);
 
     // The same seed gives the same noise.
     let again = read_episode(&collect_into(dir.path().join("b"))).expect("read");

@@ -26,8 +26,9 @@ const MAGIC: &[u8; 12] = b"MOMARTCACHE\0";
 /// The version of the layout, and of the keys' definitions, this code writes and reads: a cache
 /// of an older definition of a key would be read as the new one, so a change to a key (its
 /// shape or what it holds) bumps it. 3: `object_in_base` (its first form, a 7-wide pose with a
-/// quaternion, was cached by version 2 builds).
-pub const CACHE_VERSION: u32 = 3;
+/// quaternion, was cached by version 2 builds). 4: `actions` are the steps' labels, the intended
+/// actions of a demonstrator run with execution noise (version 3 cached the applied ones).
+pub const CACHE_VERSION: u32 = 4;
 const ALIGN: u64 = 64;
 
 /// One episode of the cache.

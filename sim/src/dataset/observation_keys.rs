@@ -121,8 +121,10 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
 /// A low-dimensional key: its name, width, and how to read it off a record.
 type LowDimKey = (&'static str, usize, fn(&LowDimRecord) -> Vec<f32>);
 
-/// The actions applied at `steps` (`steps x 10`).
+/// The actions to learn from at `steps` (`steps x 10`): each step's
+/// [`crate::episode::ActionRecord::label`], the
+/// demonstrator's intended action where execution noise perturbed it, else the applied one.
 pub fn action_array(e: &EpisodeData, steps: Range<usize>) -> KeyArray {
-    let values = e.actions[steps].iter().flat_map(|a| a.action).collect();
+    let values = e.actions[steps].iter().flat_map(|a| a.label()).collect();
     KeyArray { name: "actions", shape: vec![crate::ACTION_DIM], values: KeyValues::F32(values) }
 }

@@ -77,7 +77,12 @@ pub fn render_replay(episode: &EpisodeData, camera: CameraIntrinsics, out: &Path
         if let Some((action, outcome)) = step {
             let mut outcome = outcome.clone();
             render(env, &mut outcome.observation);
-            writer.record(env, action, inputs.get(&(outcome.step - 1)).copied(), &outcome)?;
+            let index = outcome.step - 1;
+            // A perturbed demonstrator's labels travel with the re-rendered episode.
+            match episode.actions.get(index as usize).and_then(|r| r.intended) {
+                Some(intended) => writer.record_perturbed(env, action, &Action::new(intended)?, &outcome)?,
+                None => writer.record(env, action, inputs.get(&index).copied(), &outcome)?,
+            }
         }
         Ok(())
     })?;

@@ -144,7 +144,7 @@ fn write_demo(file: &File, name: &str, episode: &EpisodeData) -> Result<(), hdf5
     let demo = file.group("data")?.create_group_with(name, |g| {
         g.set_attr("num_samples", AttrValue::I64(n as i64));
     })?;
-    let actions: Vec<f32> = episode.actions.iter().flat_map(|a| a.action).collect();
+    let actions: Vec<f32> = episode.actions.iter().flat_map(|a| a.label()).collect();
     demo.create_dataset("actions", |b| {
         b.with_f32_data(&actions).with_shape(&[n as u64, 10]);
     })?;

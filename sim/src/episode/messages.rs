@@ -112,8 +112,20 @@ pub struct ActionRecord {
     pub step: u32,
     /// The 10-D action, as applied (clamped to [-1, 1]).
     pub action: [f32; 10],
+    /// What the demonstrator meant to do, where execution noise perturbed it into `action`
+    /// (DART's label: the states come from the perturbed run, the label is the expert's own
+    /// action). Absent for operators, policies, noise-free experts and older recordings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intended: Option<[f32; 10]>,
     /// `Env::digest` after the step: replay checks every step against it.
     pub digest: String,
+}
+
+impl ActionRecord {
+    /// The action to learn from at this step: the intended one where recorded, else the applied.
+    pub fn label(&self) -> [f32; 10] {
+        self.intended.unwrap_or(self.action)
+    }
 }
 
 /// A task stage, first reached at a step.

@@ -156,6 +156,29 @@ impl EpisodeWriter {
         input: Option<&serde_json::Value>,
         outcome: &StepOutcome,
     ) -> EpisodeResult<()> {
+        self.record_step(env, action, None, input, outcome)
+    }
+
+    /// Records one step of a demonstrator run with execution noise: `applied` is what the env
+    /// got, `intended` what the demonstrator meant (kept as the step's training label).
+    pub fn record_perturbed(
+        &mut self,
+        env: &Env,
+        applied: &Action,
+        intended: &Action,
+        outcome: &StepOutcome,
+    ) -> EpisodeResult<()> {
+        self.record_step(env, applied, Some(intended), None, outcome)
+    }
+
+    fn record_step(
+        &mut self,
+        env: &Env,
+        action: &Action,
+        intended: Option<&Action>,
+        input: Option<&serde_json::Value>,
+        outcome: &StepOutcome,
+    ) -> EpisodeResult<()> {
         let applied = self.steps;
         if outcome.step != applied + 1 || env.step_count() != outcome.step {
             return Err(EpisodeError::Usage {
@@ -164,8 +187,13 @@ impl EpisodeWriter {
             });
         }
         let c = self.channels;
-        let record = ActionRecord { step: applied, action: *action.as_array(), digest: env.digest() };
-        self.stats.push("actions", &record.action);
+        let record = ActionRecord {
+            step: applied,
+            action: *action.as_array(),
+            intended: intended.map(|a| *a.as_array()),
+            digest: env.digest(),
+        };
+        self.stats.push("actions", &record.label());
         self.json(c.action, applied, &record)?;
         if let Some(input) = input {
             self.json(c.operator_input, applied, &OperatorInputRecord { step: applied, input: input.clone() })?;

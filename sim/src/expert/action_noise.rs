@@ -1,10 +1,13 @@
 //! Execution noise for the expert (DART, Laskey et al. 2017): its base and arm commands are
-//! perturbed by temporally correlated Gaussian noise before they are applied and recorded.
+//! perturbed by temporally correlated Gaussian noise before they are applied. Episodes record
+//! the applied action (replay needs it) and the intended one, which is the training label.
 //!
 //! A noise-free expert visits only its own path, so a policy cloned from it has never seen the
 //! states its own small errors lead to, and drifts away. With the noise the demonstrations step
-//! just off the path and show the expert correcting from there. The noise is zero-mean and does
-//! not depend on the state, so the action a policy learns for a state is still the expert's.
+//! just off the path and show the expert correcting from there. Labelling with the applied
+//! action instead would teach the noise too: it is as large as the expert's slow arm motions,
+//! and being correlated from step to step it can be predicted from a recurrent policy's
+//! history, which then carries on the perturbation instead of correcting it.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -87,6 +87,11 @@ impl Expert {
 
     /// The next action.
     pub fn act(&mut self, env: &Env) -> Action {
+        self.act_with_intent(env).applied
+    }
+
+    /// The next action, and what it was before the execution noise (if any) perturbed it.
+    pub fn act_with_intent(&mut self, env: &Env) -> ExpertAction {
         let mut raw = self.next(env);
         if let Some(rng) = &mut self.noise {
             // Shaky hands: noise on the arm commands, and on the base while it is driven (a
@@ -96,10 +101,12 @@ impl Expert {
                 *v += rng.random_range(-0.03..0.03);
             }
         }
-        if let Some(process) = &mut self.action_noise {
-            process.perturb(&mut raw);
-        }
-        Action::new(raw).unwrap_or(Action::IDLE)
+        let Some(process) = &mut self.action_noise else {
+            return ExpertAction { applied: Action::new(raw).unwrap_or(Action::IDLE), intended: None };
+        };
+        let intended = Action::new(raw).unwrap_or(Action::IDLE);
+        process.perturb(&mut raw);
+        ExpertAction { applied: Action::new(raw).unwrap_or(Action::IDLE), intended: Some(intended) }
     }
 
     fn next(&mut self, env: &Env) -> [f32; 10] {
@@ -166,6 +173,16 @@ impl Expert {
     }
 }
 
+/// One step of a demonstrator.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExpertAction {
+    /// What the env gets.
+    pub applied: Action,
+    /// What the demonstrator meant, where [`ActionNoise`] perturbed it into `applied`. The
+    /// suboptimal operator's shaky hands are its own behaviour, so they are in both.
+    pub intended: Option<Action>,
+}
+
 /// How one expert episode went.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExpertEpisode {
@@ -186,17 +203,18 @@ pub fn run_expert(env: &mut Env, expert: Expert) -> SimResult<ExpertEpisode> {
 }
 
 /// Runs `expert` as [`run_expert`] does, calling `on_step` after every step with the env, the
-/// action applied and the step's outcome (to record it); an error from `on_step` ends the run.
+/// action (applied and intended) and the step's outcome (to record it); an error from `on_step`
+/// ends the run.
 pub fn run_expert_observed<E: From<SimError>>(
     env: &mut Env,
     mut expert: Expert,
-    mut on_step: impl FnMut(&Env, &Action, &StepOutcome) -> Result<(), E>,
+    mut on_step: impl FnMut(&Env, &ExpertAction, &StepOutcome) -> Result<(), E>,
 ) -> Result<ExpertEpisode, E> {
     let horizon = env.task().horizon();
     let mut stages = Vec::new();
     loop {
-        let action = expert.act(env);
-        let outcome = env.step(&action)?;
+        let action = expert.act_with_intent(env);
+        let outcome = env.step(&action.applied)?;
         on_step(env, &action, &outcome)?;
         stages.extend(outcome.new_stages.iter().copied());
         if outcome.success || outcome.step >= horizon || expert.failure().is_some() || expert.is_finished() {
@@ -205,8 +223,8 @@ pub fn run_expert_observed<E: From<SimError>>(
             let mut steps = outcome.step;
             if !success && expert.is_finished() {
                 for _ in 0..20 {
-                    let action = expert.act(env);
-                    let o = env.step(&action)?;
+                    let action = expert.act_with_intent(env);
+                    let o = env.step(&action.applied)?;
                     on_step(env, &action, &o)?;
                     stages.extend(o.new_stages.iter().copied());
                     steps = o.step;
