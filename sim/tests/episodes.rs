@@ -11,7 +11,7 @@ use momart_sim::episode::{
 };
 use momart_sim::expert::{ActionNoise, ExpertMode};
 use momart_sim::render::CameraIntrinsics;
-use momart_sim::{Env, EnvConfig, Layout, Observation, ObservationSpec, exercise_action};
+use momart_sim::{Action, Env, EnvConfig, Layout, Observation, ObservationSpec, exercise_action};
 
 fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("temporary folder")
@@ -395,9 +395,10 @@ fn a_live_partial_file_is_left_alone_and_a_dropped_writers_is_recovered() {
     let mut env = Env::new(EnvConfig::new("lift-bowl"), 5).expect("env");
     let first = env.observe();
     let mut writer = EpisodeWriter::create(&path, &env, Source::Expert, &first).expect("writer");
+    // Labelled as a perturbed demonstrator's steps are: the label is the idle action.
     for i in 0..25 {
         let outcome = env.step(&exercise_action(i)).expect("step");
-        writer.record(&env, &exercise_action(i), None, &outcome).expect("record");
+        writer.record_labelled(&env, &exercise_action(i), Some(&Action::IDLE), None, &outcome).expect("record");
     }
     let partial = episode::partial_path(&path);
     assert!(episode::is_being_written(&partial));
@@ -416,6 +417,11 @@ fn a_live_partial_file_is_left_alone_and_a_dropped_writers_is_recovered() {
     let data = read_episode(&path).expect("read");
     assert_eq!(data.metadata.outcome.status, EpisodeStatus::Recovered);
     assert!(dataset::verify_replay(&data).expect("replay").verified());
+    // The labels survive, and the recovered statistics are the labels', as a finished file's.
+    assert!(data.actions.iter().all(|r| r.intended == Some(*Action::IDLE.as_array())));
+    let stats = &data.metadata.outcome.stats.finish()["actions"];
+    let idle: Vec<f64> = Action::IDLE.as_array().iter().map(|&v| f64::from(v)).collect();
+    assert_eq!((stats.count, &stats.mean), (25, &idle));
 }
 
 #[test]

@@ -27,7 +27,8 @@ const MAGIC: &[u8; 12] = b"MOMARTCACHE\0";
 /// of an older definition of a key would be read as the new one, so a change to a key (its
 /// shape or what it holds) bumps it. 3: `object_in_base` (its first form, a 7-wide pose with a
 /// quaternion, was cached by version 2 builds). 4: `actions` are the steps' labels, the intended
-/// actions of a demonstrator run with execution noise (version 3 cached the applied ones).
+/// actions of a demonstrator run with execution noise (a version 3 build reading such episodes
+/// cached the applied ones).
 pub const CACHE_VERSION: u32 = 4;
 const ALIGN: u64 = 64;
 

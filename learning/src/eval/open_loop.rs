@@ -15,16 +15,17 @@ use crate::model::{Crop, Policy, most_likely_component, observation_tensors};
 pub struct OpenLoopScore {
     /// The episode file.
     pub file: String,
-    /// Steps scored (every recorded action).
+    /// Steps scored (every labelled action).
     pub steps: usize,
-    /// Mean negative log-likelihood of the recorded actions under the policy's mixture.
+    /// Mean negative log-likelihood of the steps' labels (the intended action where recorded,
+    /// else the applied one) under the policy's mixture.
     pub nll: f64,
-    /// Mean absolute difference, per action entry, between the recorded action and the mean of
+    /// Mean absolute difference, per action entry, between the label and the mean of
     /// the policy's most likely mode.
     pub action_error: [f64; ACTION_DIM],
     /// Mean weight of that mode (1: the policy is sure which mode acts).
     pub mode_weight: f64,
-    /// The steps whose recorded action is least likely, with their NLL, worst first (at most
+    /// The steps whose label is least likely, with their NLL, worst first (at most
     /// [`WORST_STEPS`]): a mean NLL can be one step's.
     pub worst_steps: Vec<(u64, f64)>,
 }

@@ -160,11 +160,9 @@ fn record_expert(path: &Path, plan: &CollectPlan, seed: u64) -> DatasetResult<(b
     let mut writer = EpisodeWriter::create_with_header(path, &env, header, &observation)?;
     let expert = Expert::new(&env, plan.mode, seed)?.with_action_noise(plan.action_noise, seed);
     let run = run_expert_observed(&mut env, expert, |env, action, outcome| {
-        match &action.intended {
-            Some(intended) => writer.record_perturbed(env, &action.applied, intended, outcome),
-            None => writer.record(env, &action.applied, None, outcome),
-        }
-        .map_err(DatasetError::from)
+        writer
+            .record_labelled(env, &action.applied, action.intended.as_ref(), None, outcome)
+            .map_err(DatasetError::from)
     })?;
     let path = writer.finish(&env, run.success)?;
     Ok((run.success, run.steps, path))

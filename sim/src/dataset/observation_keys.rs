@@ -57,7 +57,7 @@ pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
 /// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7), `object_in_base` (9,
 /// derived from `object` and `gt_nav`: no recording stores it), `articulations` (5, see
 /// [`crate::episode::ARTICULATED_PARTS`]). Camera, scan and articulation keys are left out when the
-/// episode has none (articulations: recorded before they were). `steps` indexes observations; `actions` over `steps` needs
+/// episode has none (articulations: absent from episodes recorded before the key existed). `steps` indexes observations; `actions` over `steps` needs
 /// `steps.end <= episode.steps()`.
 pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
     fn window<'a, T>(all: &'a [T], steps: &Range<usize>) -> &'a [T] {
@@ -122,9 +122,13 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
 type LowDimKey = (&'static str, usize, fn(&LowDimRecord) -> Vec<f32>);
 
 /// The actions to learn from at `steps` (`steps x 10`): each step's
-/// [`crate::episode::ActionRecord::label`], the
-/// demonstrator's intended action where execution noise perturbed it, else the applied one.
+/// [`crate::episode::ActionRecord::label`], the demonstrator's intended action where execution
+/// noise perturbed it, else the applied one.
 pub fn action_array(e: &EpisodeData, steps: Range<usize>) -> KeyArray {
-    let values = e.actions[steps].iter().flat_map(|a| a.label()).collect();
-    KeyArray { name: "actions", shape: vec![crate::ACTION_DIM], values: KeyValues::F32(values) }
+    KeyArray { name: "actions", shape: vec![crate::ACTION_DIM], values: KeyValues::F32(action_labels(e, steps)) }
+}
+
+/// [`action_array`]'s values.
+pub(crate) fn action_labels(e: &EpisodeData, steps: Range<usize>) -> Vec<f32> {
+    e.actions[steps].iter().flat_map(|a| a.label()).collect()
 }

@@ -48,7 +48,9 @@ pub fn verify_replay(episode: &EpisodeData) -> DatasetResult<ReplayReport> {
 
 /// Replays the episode (verifying it as [`verify_replay`] does) and writes it again to `out` with
 /// its camera observations rendered at `camera` size from the replayed states; its header,
-/// operator input, outcome and everything else are the original's. Where the replay leaves the
+/// actions (with their intended labels), operator input and outcome are the original's, and the
+/// low-dimensional records are read off the replayed states (so an episode recorded before
+/// `articulations` existed gains them). Where the replay leaves the
 /// recording nothing is written: the report says where.
 pub fn render_replay(episode: &EpisodeData, camera: CameraIntrinsics, out: &Path) -> DatasetResult<ReplayReport> {
     let spec = ObservationSpec { cameras: false, laser: !episode.scans.is_empty() };
@@ -79,10 +81,8 @@ pub fn render_replay(episode: &EpisodeData, camera: CameraIntrinsics, out: &Path
             render(env, &mut outcome.observation);
             let index = outcome.step - 1;
             // A perturbed demonstrator's labels travel with the re-rendered episode.
-            match episode.actions.get(index as usize).and_then(|r| r.intended) {
-                Some(intended) => writer.record_perturbed(env, action, &Action::new(intended)?, &outcome)?,
-                None => writer.record(env, action, inputs.get(&index).copied(), &outcome)?,
-            }
+            let intended = episode.actions.get(index as usize).and_then(|r| r.intended).map(Action::new).transpose()?;
+            writer.record_labelled(env, action, intended.as_ref(), inputs.get(&index).copied(), &outcome)?;
         }
         Ok(())
     })?;

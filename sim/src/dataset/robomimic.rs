@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use hdf5_pure::{AttrValue, File, FileBuilder};
 
-use super::observation_keys::{KeyValues, observation_arrays};
+use super::observation_keys::{KeyValues, action_labels, observation_arrays};
 use super::{DatasetError, DatasetResult, build_index};
 use crate::episode::{EpisodeData, read_episode};
 
@@ -144,7 +144,7 @@ fn write_demo(file: &File, name: &str, episode: &EpisodeData) -> Result<(), hdf5
     let demo = file.group("data")?.create_group_with(name, |g| {
         g.set_attr("num_samples", AttrValue::I64(n as i64));
     })?;
-    let actions: Vec<f32> = episode.actions.iter().flat_map(|a| a.label()).collect();
+    let actions = action_labels(episode, 0..n);
     demo.create_dataset("actions", |b| {
         b.with_f32_data(&actions).with_shape(&[n as u64, 10]);
     })?;

@@ -26,7 +26,8 @@ pub struct LowDimRecord {
     /// Privileged: `object`.
     pub object: [f32; 7],
     /// How far each of [`ARTICULATED_PARTS`] is open, as a fraction of its range (0 closed, 1
-    /// fully open; zero where the scene lacks it). Privileged: `articulations`. Absent from
+    /// fully open, a percent beyond either where the joint's limit gives; zero where the scene
+    /// lacks the part). Privileged: `articulations`. Absent from
     /// episodes recorded before it was added, which then have no such key.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub articulations: Option<[f32; 5]>,

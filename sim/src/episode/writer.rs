@@ -39,8 +39,9 @@ struct Channels {
     state: u16,
 }
 
-/// Writes one episode. Create it right after the reset, call [`EpisodeWriter::record`] after every
-/// step and [`EpisodeWriter::finish`] at the end. Every error is returned, never a panic; an
+/// Writes one episode. Create it right after the reset, call [`EpisodeWriter::record`] (or
+/// [`EpisodeWriter::record_labelled`], for a perturbed demonstrator) after every step and
+/// [`EpisodeWriter::finish`] at the end. Every error is returned, never a panic; an
 /// episode dropped without `finish` stays a `.partial` file, which `momart-sim recover` restores.
 ///
 /// ```no_run
@@ -156,22 +157,13 @@ impl EpisodeWriter {
         input: Option<&serde_json::Value>,
         outcome: &StepOutcome,
     ) -> EpisodeResult<()> {
-        self.record_step(env, action, None, input, outcome)
+        self.record_labelled(env, action, None, input, outcome)
     }
 
-    /// Records one step of a demonstrator run with execution noise: `applied` is what the env
-    /// got, `intended` what the demonstrator meant (kept as the step's training label).
-    pub fn record_perturbed(
-        &mut self,
-        env: &Env,
-        applied: &Action,
-        intended: &Action,
-        outcome: &StepOutcome,
-    ) -> EpisodeResult<()> {
-        self.record_step(env, applied, Some(intended), None, outcome)
-    }
-
-    fn record_step(
+    /// Records one step as [`EpisodeWriter::record`] does, with what a demonstrator run with
+    /// execution noise meant to do (`intended`, kept as the step's training label) where
+    /// `action` is its perturbed command.
+    pub fn record_labelled(
         &mut self,
         env: &Env,
         action: &Action,
