@@ -112,6 +112,17 @@ fn presets_merge_with_the_file_and_bad_settings_are_refused() {
     assert!(long.to_string().contains("rnn_horizon"), "{long}");
     // The config a checkpoint stores reads back as itself.
     assert_eq!(TrainConfig::parse(&paper.to_toml().expect("toml")).expect("again"), paper);
+    // robomimic's step decay: the rate falls after each named epoch, as MultiStepLR stepped once
+    // an epoch gives it.
+    let decayed =
+        TrainConfig::parse("[optim]\nlr = 1e-3\nlr_decay_epochs = [2, 4]\nlr_decay_factor = 0.5\n").expect("decay");
+    let rates: Vec<f64> = (1..=5).map(|e| decayed.optim.lr_at(e)).collect();
+    assert_eq!(rates, [1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4]);
+    assert_eq!(cpu.optim.lr_at(1000), cpu.optim.lr, "no schedule: a constant rate");
+    for bad in ["lr_decay_epochs = [4, 2]", "lr_decay_epochs = [0]", "lr_decay_factor = 0.0", "lr_decay_factor = 2.0"] {
+        let err = TrainConfig::parse(&format!("[optim]\n{bad}\n")).expect_err(bad);
+        assert!(err.to_string().contains("lr_decay"), "{bad}: {err}");
+    }
 }
 
 #[test]
@@ -168,6 +179,21 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     // The same trained weights as a run without the average: it only watches them.
     assert_eq!(weights_now, weights(&epoch_dir(&straight, 2)));
     assert!(!epoch_dir(&straight, 2).join(TRAINED_WEIGHTS).exists(), "no second copy without an average");
+    // A decayed rate trains the first epoch as the constant one and the second otherwise, and a
+    // resume continues on the schedule.
+    let decayed = |out: &Path, epochs| {
+        let mut config = tiny_config(&data, out, epochs);
+        config.optim.lr_decay_epochs = vec![1];
+        config
+    };
+    let (straight_decay, stopped_decay) = (dir.path().join("straight-decay"), dir.path().join("stopped-decay"));
+    let with_decay = run(&decayed(&straight_decay, 2), false).expect("decayed");
+    assert_eq!(with_decay.metrics[0].train_loss, summary.metrics[0].train_loss);
+    assert_eq!(weights(&epoch_dir(&straight_decay, 1)), weights(&epoch_dir(&straight, 1)));
+    assert_ne!(weights(&epoch_dir(&straight_decay, 2)), weights(&epoch_dir(&straight, 2)));
+    run(&decayed(&stopped_decay, 1), false).expect("first epoch");
+    run(&decayed(&stopped_decay, 2), true).expect("resume");
+    assert_eq!(weights(&epoch_dir(&straight_decay, 2)), weights(&epoch_dir(&stopped_decay, 2)));
     let mut bad = averaged(&dir.path().join("bad-avg"), 1);
     bad.optim.ema_decay = 1.0;
     assert!(run(&bad, false).expect_err("decay 1").to_string().contains("ema_decay"));

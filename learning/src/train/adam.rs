@@ -38,6 +38,11 @@ impl Adam {
         Ok(Self { vars, step: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 })
     }
 
+    /// Sets the learning rate of the steps to come (a schedule's).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
     /// Steps taken.
     pub fn steps(&self) -> u64 {
         self.step

@@ -130,6 +130,27 @@ pub struct OptimConfig {
     /// steps).
     #[serde(default)]
     pub ema_decay: f64,
+    /// Epochs after which the learning rate is multiplied by `lr_decay_factor` (robomimic's
+    /// `learning_rate.epoch_schedule`; empty: a constant rate, robomimic's default).
+    #[serde(default)]
+    pub lr_decay_epochs: Vec<usize>,
+    /// What each of `lr_decay_epochs` multiplies the learning rate by (robomimic's
+    /// `learning_rate.decay_factor`).
+    #[serde(default = "default_lr_decay_factor")]
+    pub lr_decay_factor: f64,
+}
+
+fn default_lr_decay_factor() -> f64 {
+    0.1
+}
+
+impl OptimConfig {
+    /// The learning rate of `epoch` (from 1): `lr` times `lr_decay_factor` for every decay
+    /// epoch already passed, as PyTorch's `MultiStepLR` stepped after each epoch gives it.
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        let passed = self.lr_decay_epochs.iter().filter(|&&e| e < epoch).count();
+        self.lr * self.lr_decay_factor.powi(passed as i32)
+    }
 }
 
 /// When checkpoints are written.
@@ -219,6 +240,8 @@ impl TrainConfig {
                 epochs: if paper { 600 } else { 100 },
                 steps_per_epoch: if paper { 500 } else { 200 },
                 ema_decay: 0.0,
+                lr_decay_epochs: Vec::new(),
+                lr_decay_factor: default_lr_decay_factor(),
             },
             checkpoints: CheckpointConfig { every: if paper { 50 } else { 10 } },
             eval: EvalConfig {
@@ -266,6 +289,16 @@ impl TrainConfig {
             (0.0..1.0).contains(&self.optim.ema_decay),
             "optim.ema_decay must be in [0, 1) (0: no average), not {}",
             self.optim.ema_decay
+        );
+        anyhow::ensure!(
+            self.optim.lr_decay_factor > 0.0 && self.optim.lr_decay_factor <= 1.0,
+            "optim.lr_decay_factor must be in (0, 1], not {}",
+            self.optim.lr_decay_factor
+        );
+        anyhow::ensure!(
+            self.optim.lr_decay_epochs.windows(2).all(|w| w[0] < w[1]) && !self.optim.lr_decay_epochs.contains(&0),
+            "optim.lr_decay_epochs must be epochs from 1, in increasing order, not {:?}",
+            self.optim.lr_decay_epochs
         );
         anyhow::ensure!(self.checkpoints.every > 0, "checkpoints.every must be at least 1");
         anyhow::ensure!(self.model.gmm_modes > 0, "model.gmm_modes must be at least 1");

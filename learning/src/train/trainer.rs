@@ -303,6 +303,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     for epoch in start_epoch..=config.optim.epochs {
         train_sampler.reseed(epoch_seed(config.seed, epoch, 1));
         let mut crop_rng = ChaCha8Rng::seed_from_u64(epoch_seed(config.seed, epoch, 2));
+        adam.set_lr(config.optim.lr_at(epoch));
         let bar = epoch_bar(show_bar, config.optim.steps_per_epoch, epoch, config.optim.epochs)?;
         let (mut load_s, mut step_s, mut loss_sum) = (0.0, 0.0, 0.0);
         for step in 0..config.optim.steps_per_epoch {
