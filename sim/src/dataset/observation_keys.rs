@@ -57,7 +57,8 @@ pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
 /// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7), `object_in_base` (9,
 /// derived from `object` and `gt_nav`: no recording stores it), `articulations` (5, see
 /// [`crate::episode::ARTICULATED_PARTS`]). Camera, scan and articulation keys are left out when the
-/// episode has none (articulations: absent from episodes recorded before the key existed). `steps` indexes observations; `actions` over `steps` needs
+/// episode has none (articulations: absent from episodes recorded before the key existed).
+/// `steps` indexes observations; `actions` over `steps` needs
 /// `steps.end <= episode.steps()`.
 pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
     fn window<'a, T>(all: &'a [T], steps: &Range<usize>) -> &'a [T] {

@@ -101,10 +101,10 @@ impl Expert {
                 *v += rng.random_range(-0.03..0.03);
             }
         }
-        let Some(process) = &mut self.action_noise else {
-            return ExpertAction { applied: Action::new(raw).unwrap_or(Action::IDLE), intended: None };
-        };
         let intended = Action::new(raw).unwrap_or(Action::IDLE);
+        let Some(process) = &mut self.action_noise else {
+            return ExpertAction { applied: intended, intended: None };
+        };
         process.perturb(&mut raw);
         ExpertAction { applied: Action::new(raw).unwrap_or(Action::IDLE), intended: Some(intended) }
     }
