@@ -210,23 +210,26 @@ fn sink_episode() -> &'static Path {
     .1
 }
 
+/// Records the sink task's seed 1 by the expert with `noise`, without cameras, into `out`.
+fn noisy_sink_episode(noise: ActionNoise, out: PathBuf) -> PathBuf {
+    let plan = CollectPlan {
+        task: "table-cleanup-to-sink".into(),
+        layout: Layout::Standard,
+        mode: ExpertMode::Expert,
+        action_noise: Some(noise),
+        observe: ObservationSpec::PROPRIO_ONLY,
+        seeds: 1..2,
+        out,
+        jobs: 1,
+    };
+    dataset::collect(&plan, &|_| {}).expect("collect").remove(0).path
+}
+
 #[test]
 fn an_expert_with_action_noise_is_recorded_as_applied_labelled_as_intended_and_says_so() {
     let dir = tempdir();
     let noise = ActionNoise::new(0.02, 0.8).expect("noise");
-    let collect_into = |out: PathBuf| {
-        let plan = CollectPlan {
-            task: "table-cleanup-to-sink".into(),
-            layout: Layout::Standard,
-            mode: ExpertMode::Expert,
-            action_noise: Some(noise),
-            observe: ObservationSpec::PROPRIO_ONLY,
-            seeds: 1..2,
-            out,
-            jobs: 1,
-        };
-        dataset::collect(&plan, &|_| {}).expect("collect").remove(0).path
-    };
+    let collect_into = |out: PathBuf| noisy_sink_episode(noise, out);
     let path = collect_into(dir.path().join("a"));
     let name = path.file_name().and_then(|n| n.to_str()).expect("name");
     assert_eq!(name, "table-cleanup-to-sink-standard-expert-noise0.02x0.8-000001.mcap");
@@ -237,12 +240,28 @@ fn an_expert_with_action_noise_is_recorded_as_applied_labelled_as_intended_and_s
     // What was recorded is what was applied.
     assert!(dataset::verify_replay(&noisy).expect("replay").verified());
 
-    // The noise perturbs the base and arm commands, never grasp or reset.
+    // The noise perturbs the base while it drives and the arm while it reaches, never grasp or
+    // reset, nor a command let go of.
+    let (mut driven, mut reached) = (0, 0);
+    for record in &noisy.actions {
+        let (a, i) = (record.action, record.intended.expect("intended"));
+        assert_eq!(a[8..], i[8..]);
+        let driving = i[0] != 0.0;
+        let reaching = i[2..8].iter().any(|v| *v != 0.0) && i[9] <= 0.0;
+        if !driving {
+            assert_eq!(a[..2], i[..2], "a base not driven is not perturbed");
+        }
+        if !reaching {
+            assert_eq!(a[2..8], i[2..8], "an arm held or reset is not perturbed");
+        }
+        assert!((0..8).all(|k| (a[k] - i[k]).abs() < 0.15), "{a:?} against {i:?}");
+        driven += usize::from(driving && a[..2] != i[..2]);
+        reached += usize::from(reaching && a[2..8] != i[2..8]);
+    }
+    assert!(driven > 50 && reached > 50, "{driven} driving and {reached} reaching steps perturbed");
     let clean = read_episode(sink_episode()).expect("read");
     assert_eq!(clean.metadata.header.action_noise, None);
-    let (a, b) = (noisy.actions[0].action, clean.actions[0].action);
-    assert!((0..8).all(|i| a[i] != b[i] && (a[i] - b[i]).abs() < 0.1), "{a:?} against {b:?}");
-    assert_eq!(a[8..], b[8..]);
+    let b = clean.actions[0].action;
 
     // Every step keeps what the expert meant: at the first step (the same state as the clean
     // run's) that is the clean expert's action. It is the label training and the export read.
@@ -270,6 +289,41 @@ fn an_expert_with_action_noise_is_recorded_as_applied_labelled_as_intended_and_s
         let e = ActionNoise::new(sigma, correlation).expect_err("out of range");
         assert!(e.to_string().contains("outside"), "{e}");
     }
+}
+
+#[test]
+fn the_base_own_noise_perturbs_it_only_while_it_drives_and_is_recorded() {
+    let dir = tempdir();
+    let noise = ActionNoise::new(0.02, 0.8).and_then(|n| n.with_base(0.2, 0.9)).expect("noise");
+    let path = noisy_sink_episode(noise, dir.path().to_owned());
+    let name = path.file_name().and_then(|n| n.to_str()).expect("name");
+    assert_eq!(name, "table-cleanup-to-sink-standard-expert-noise0.02x0.8-base0.2x0.9-000001.mcap");
+    let episode = read_episode(&path).expect("read");
+    assert_eq!(episode.metadata.header.action_noise, Some(noise));
+    assert_eq!(dataset::build_index(dir.path()).expect("index").episodes[0].action_noise, Some(noise));
+    assert!(dataset::verify_replay(&episode).expect("replay").verified());
+
+    // Standing still (no forward command) the base is left alone; driving, its turn rate is
+    // perturbed at the base's level, ten times the arm's.
+    let (mut driving, mut standing) = (Vec::new(), 0);
+    let mut arm = Vec::new();
+    for record in &episode.actions {
+        let (applied, intended) = (record.action, record.intended.expect("intended"));
+        arm.push(applied[2] - intended[2]);
+        if intended[0] == 0.0 {
+            assert_eq!(applied[..2], intended[..2], "a still base is not perturbed");
+            standing += 1;
+        } else if intended[1].abs() < 0.5 {
+            driving.push(applied[1] - intended[1]);
+        }
+    }
+    let rms = |v: &[f32]| (v.iter().map(|x| x * x).sum::<f32>() / v.len() as f32).sqrt();
+    assert!(standing > 0 && driving.len() > 50, "{standing} still steps, {} driving", driving.len());
+    assert!(rms(&driving) > 0.08 && rms(&driving) < 0.4, "base noise rms {}", rms(&driving));
+    assert!(rms(&arm) < 0.04, "arm noise rms {}", rms(&arm));
+
+    let e = ActionNoise::new(0.02, 0.8).and_then(|n| n.with_base(0.1, 1.0)).expect_err("out of range");
+    assert!(e.to_string().contains("base noise correlation"), "{e}");
 }
 
 #[test]

@@ -74,7 +74,10 @@ pub fn episode_file_name(
         ExpertMode::Expert => "expert",
         ExpertMode::Suboptimal => "suboptimal",
     };
-    let noise = noise.map_or(String::new(), |n| format!("-noise{}x{}", n.sigma, n.correlation));
+    let noise = noise.map_or(String::new(), |n| {
+        let base = n.base.map_or(String::new(), |b| format!("-base{}x{}", b.sigma, b.correlation));
+        format!("-noise{}x{}{base}", n.sigma, n.correlation)
+    });
     format!("{task}-{layout}-{mode}{noise}-{seed:06}.{}", episode::EPISODE_EXTENSION)
 }
 

@@ -108,6 +108,10 @@ impl EpisodeHeader {
         if let Some(noise) = &self.action_noise {
             m.insert("action_noise_sigma".into(), noise.sigma.to_string());
             m.insert("action_noise_correlation".into(), noise.correlation.to_string());
+            if let Some(base) = noise.base {
+                m.insert("action_noise_base_sigma".into(), base.sigma.to_string());
+                m.insert("action_noise_base_correlation".into(), base.correlation.to_string());
+            }
         }
         m.insert("start_time_unix_ms".into(), self.start_time_unix_ms.to_string());
         m.insert("state_stride".into(), self.state_stride.to_string());
@@ -130,11 +134,20 @@ impl EpisodeHeader {
             other => return Err(format!("unknown source `{other}`")),
         };
         // Absent in episodes recorded without noise, and in those written before it existed.
+        // The base's own level is absent where it equals the arm's.
         let action_noise = match m.contains_key("action_noise_sigma") {
-            true => Some(
-                ActionNoise::new(parse(m, "action_noise_sigma")?, parse(m, "action_noise_correlation")?)
-                    .map_err(|e| e.to_string())?,
-            ),
+            true => {
+                let arm = ActionNoise::new(parse(m, "action_noise_sigma")?, parse(m, "action_noise_correlation")?);
+                let noise = match m.contains_key("action_noise_base_sigma") {
+                    true => {
+                        let base: (f32, f32) =
+                            (parse(m, "action_noise_base_sigma")?, parse(m, "action_noise_base_correlation")?);
+                        arm.and_then(|n| n.with_base(base.0, base.1))
+                    }
+                    false => arm,
+                };
+                Some(noise.map_err(|e| e.to_string())?)
+            }
             false => None,
         };
         let size = get(m, "camera_size")?;

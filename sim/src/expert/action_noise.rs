@@ -28,21 +28,51 @@ pub struct ActionNoise {
     /// step; 0.8 keeps a perturbation for about 5 steps (a quarter second), long enough to move
     /// the robot off its path.
     pub correlation: f32,
+    /// The base's own noise (`v_lin`, `v_ang`), where it differs from the arm's. A learner's
+    /// errors in driving (a turn at half the rate, set off early) are far larger than in its arm
+    /// motions, and DART's noise should be about as large as the learner's errors.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<BaseNoise>,
+}
+
+/// The base's noise level, as [`ActionNoise`]'s `sigma` and `correlation`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BaseNoise {
+    /// Standard deviation of `v_lin` and `v_ang`'s noise, in action units.
+    pub sigma: f32,
+    /// Its step-to-step correlation, in [0, 1).
+    pub correlation: f32,
 }
 
 impl ActionNoise {
-    /// Validated noise settings.
+    /// Validated noise settings, the same for the base and the arm.
     pub fn new(sigma: f32, correlation: f32) -> SimResult<Self> {
-        if !(0.0..=1.0).contains(&sigma) {
-            return Err(SimError::InvalidSetting(format!(
-                "action noise sigma {sigma} is outside [0, 1] (action entries span [-1, 1])"
-            )));
-        }
-        if !(0.0..1.0).contains(&correlation) {
-            return Err(SimError::InvalidSetting(format!("action noise correlation {correlation} is outside [0, 1)")));
-        }
-        Ok(Self { sigma, correlation })
+        check_level("action noise", sigma, correlation)?;
+        Ok(Self { sigma, correlation, base: None })
     }
+
+    /// The same settings with the base's own noise level.
+    pub fn with_base(self, sigma: f32, correlation: f32) -> SimResult<Self> {
+        check_level("base noise", sigma, correlation)?;
+        Ok(Self { base: Some(BaseNoise { sigma, correlation }), ..self })
+    }
+
+    /// The base's level: its own, else the arm's.
+    pub fn base_level(&self) -> BaseNoise {
+        self.base.unwrap_or(BaseNoise { sigma: self.sigma, correlation: self.correlation })
+    }
+}
+
+fn check_level(what: &str, sigma: f32, correlation: f32) -> SimResult<()> {
+    if !(0.0..=1.0).contains(&sigma) {
+        return Err(SimError::InvalidSetting(format!(
+            "{what} sigma {sigma} is outside [0, 1] (action entries span [-1, 1])"
+        )));
+    }
+    if !(0.0..1.0).contains(&correlation) {
+        return Err(SimError::InvalidSetting(format!("{what} correlation {correlation} is outside [0, 1)")));
+    }
+    Ok(())
 }
 
 /// The noise of one episode: an AR(1) process per perturbed entry, with stationary standard
@@ -58,14 +88,26 @@ impl NoiseProcess {
         Self { noise, rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0da2_7e5e_ed00), value: [0.0; PERTURBED] }
     }
 
-    /// Adds this step's noise to `raw`.
+    /// Adds this step's noise to `raw`: to the base while it drives forward or back, to the arm
+    /// while it reaches (a delta commanded, no reset). A base turning in place or standing, and an
+    /// arm held or being reset, are left alone: noise on a command let go of would move the robot
+    /// where the demonstrator meant it to stay (the arm drifted through every drive and reaches
+    /// then stalled), and a reset overrides the deltas anyway.
     pub(crate) fn perturb(&mut self, raw: &mut [f32; 10]) {
-        let ActionNoise { sigma, correlation: rho } = self.noise;
-        let innovation = sigma * (1.0 - rho * rho).sqrt();
-        for (value, entry) in self.value.iter_mut().zip(raw.iter_mut()) {
+        let base = self.noise.base_level();
+        let driving = raw[0] != 0.0;
+        let reaching = raw[2..8].iter().any(|v| *v != 0.0) && raw[9] <= 0.0;
+        for (index, (value, entry)) in self.value.iter_mut().zip(raw.iter_mut()).enumerate() {
+            let (sigma, rho, moving) = if index < 2 {
+                (base.sigma, base.correlation, driving)
+            } else {
+                (self.noise.sigma, self.noise.correlation, reaching)
+            };
             let normal: f32 = StandardNormal.sample(&mut self.rng);
-            *value = rho * *value + innovation * normal;
-            *entry += *value;
+            *value = rho * *value + sigma * (1.0 - rho * rho).sqrt() * normal;
+            if moving {
+                *entry += *value;
+            }
         }
     }
 }

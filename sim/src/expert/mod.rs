@@ -13,7 +13,7 @@ mod navigation;
 mod plans;
 mod skill;
 
-pub use action_noise::ActionNoise;
+pub use action_noise::{ActionNoise, BaseNoise};
 pub use navigation::OccupancyGrid;
 pub use skill::Skill;
 
@@ -70,7 +70,7 @@ impl Expert {
             plan,
             index: 0,
             state: SkillState::default(),
-            executor: Executor { grasp: false, pace },
+            executor: Executor { grasp: false, pace, tuck_while_driving: mode == ExpertMode::Suboptimal },
             retries,
             noise,
             action_noise: None,

@@ -122,6 +122,12 @@ pub struct Executor {
     pub grasp: bool,
     /// Scale on base and arm speeds (the suboptimal expert is slower).
     pub pace: f32,
+    /// Keep the arm reset through every drive, as the paper's new operators hold the button
+    /// while they drive; the tuck before a drive then stops as soon as the arm is roughly home.
+    /// The expert tucks fully once and then lets go: a reset held through a drive labels the
+    /// tucked arm "reset" for hundreds of steps and "reach" at the next pose, which a cloned
+    /// policy cannot tell apart (it sampled the reset at staging and never reached).
+    pub tuck_while_driving: bool,
 }
 
 impl Executor {
@@ -142,8 +148,10 @@ impl Executor {
         };
         match skill {
             Skill::Tuck => {
-                // Near enough: navigation keeps resetting the arm while it drives.
-                if state.steps > 1 && near_default_pose(env, 0.15) {
+                // Near enough where navigation keeps resetting the arm while it drives; else all
+                // the way, to the controller's own tolerance.
+                let tolerance = if self.tuck_while_driving { 0.15 } else { env.config().arm.reset_tolerance };
+                if state.steps > 1 && near_default_pose(env, tolerance) {
                     return Progress::Done;
                 }
                 if let Some(f) = timeout(100, "tucking the arm") {
@@ -172,7 +180,7 @@ impl Executor {
                     return f;
                 }
                 let holding = env.controllers().gripper.attached.is_some();
-                self.drive(state, env, 1.0, COARSE_STOP, !holding)
+                self.drive(state, env, 1.0, COARSE_STOP, self.tuck_while_driving && !holding)
             }
             Skill::Approach { goal, speed } => {
                 if state.path.is_none() {

@@ -344,8 +344,10 @@ fn experts(
     jobs: usize,
     verbose: bool,
 ) -> anyhow::Result<()> {
-    let with_noise =
-        noise.map_or(String::new(), |n| format!(", action noise {} correlated {}", n.sigma, n.correlation));
+    let with_noise = noise.map_or(String::new(), |n| {
+        let base = n.base.map_or(String::new(), |b| format!(", the base's {} correlated {}", b.sigma, b.correlation));
+        format!(", action noise {} correlated {}{base}", n.sigma, n.correlation)
+    });
     println!(
         "{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}{with_noise}, {layout} layout, seeds {seeds:?})",
         "task", "success", "mean len", "max len", "wall s"
@@ -459,10 +461,22 @@ struct NoiseArgs {
     /// Step-to-step correlation of that noise, in [0, 1).
     #[arg(long, default_value_t = 0.8, requires = "action_noise")]
     noise_correlation: f32,
+    /// The base's own noise (`v_lin`, `v_ang`), where it should differ from the arm's: a
+    /// learner's driving errors are larger than its arm's.
+    #[arg(long, requires = "action_noise")]
+    base_noise: Option<f32>,
+    /// Step-to-step correlation of the base's noise (default: `--noise-correlation`).
+    #[arg(long, requires = "base_noise")]
+    base_noise_correlation: Option<f32>,
 }
 
 impl NoiseArgs {
     fn action_noise(&self) -> anyhow::Result<Option<ActionNoise>> {
-        Ok(self.action_noise.map(|sigma| ActionNoise::new(sigma, self.noise_correlation)).transpose()?)
+        let Some(sigma) = self.action_noise else { return Ok(None) };
+        let noise = ActionNoise::new(sigma, self.noise_correlation)?;
+        Ok(Some(match self.base_noise {
+            Some(base) => noise.with_base(base, self.base_noise_correlation.unwrap_or(self.noise_correlation))?,
+            None => noise,
+        }))
     }
 }
