@@ -122,3 +122,52 @@ fn the_articulations_are_how_far_each_part_is_open() {
     assert_eq!(old.articulations, None);
     assert!(!serde_json::to_string(&old).unwrap().contains("articulations"));
 }
+
+#[test]
+fn the_arm_target_is_the_controllers_target_and_the_hand_without_one() {
+    use momart_sim::episode::LowDimRecord;
+    let mut config = EnvConfig::new("table-setup-from-dishwasher");
+    config.observe.cameras = false;
+    let mut env = Env::new(config, 3).unwrap();
+    let hand = |env: &Env| {
+        let p = momart_sim::controllers::ArmController::end_effector_in_base(env.robot(), env.world());
+        let (a, b) = (p.rotation * Vector::X, p.rotation * Vector::Y);
+        [p.translation.x, p.translation.y, p.translation.z, a.x, a.y, a.z, b.x, b.y, b.z]
+    };
+    let close = |a: &[f32; 9], b: &[f32; 9], tol: f32| a.iter().zip(b).all(|(a, b)| (a - b).abs() < tol);
+
+    // No delta yet: the hand's own pose.
+    let start = LowDimRecord::of(&env).arm_target.unwrap();
+    assert!(close(&start, &hand(&env), 1e-5), "{start:?} against {:?}", hand(&env));
+
+    // One step raising the hand at full speed: the target jumps by the step's 0.2 m, the hand
+    // lags behind it.
+    let mut up = [0.0; 10];
+    up[4] = 1.0;
+    env.step_slice(&up).unwrap();
+    let target = LowDimRecord::of(&env).arm_target.unwrap();
+    let step = env.config().arm.max_step_translation;
+    assert!((target[2] - start[2] - step).abs() < 1e-3, "target z {} from {}", target[2], start[2]);
+    assert!(hand(&env)[2] < target[2] - 0.05, "the hand lags: {} against {}", hand(&env)[2], target[2]);
+    assert!(
+        close(
+            &[start[3], start[4], start[5], start[6], start[7], start[8], 0.0, 0.0, 0.0],
+            &[target[3], target[4], target[5], target[6], target[7], target[8], 0.0, 0.0, 0.0],
+            1e-4
+        ),
+        "a translation leaves the orientation"
+    );
+
+    // A reset drops the target: the hand's pose again.
+    let mut reset = [0.0; 10];
+    reset[9] = 1.0;
+    env.step_slice(&reset).unwrap();
+    let resetting = LowDimRecord::of(&env).arm_target.unwrap();
+    assert!(close(&resetting, &hand(&env), 1e-5));
+
+    // A record written before the key existed reads without it.
+    let mut json = serde_json::to_value(LowDimRecord::of(&env)).unwrap();
+    json.as_object_mut().unwrap().remove("arm_target");
+    let old: LowDimRecord = serde_json::from_value(json).unwrap();
+    assert_eq!(old.arm_target, None);
+}

@@ -56,8 +56,10 @@ pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
 /// `depth`, `depth_wrist` (f32 `h x w x 1`, metres / [`DEPTH_RANGE_M`] clipped to [0, 1]), `scan`
 /// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7), `object_in_base` (9,
 /// derived from `object` and `gt_nav`: no recording stores it), `articulations` (5, see
-/// [`crate::episode::ARTICULATED_PARTS`]). Camera, scan and articulation keys are left out when the
-/// episode has none (articulations: absent from episodes recorded before the key existed).
+/// [`crate::episode::ARTICULATED_PARTS`]), `arm_target` (9, see
+/// [`crate::episode::LowDimRecord::arm_target`]). Camera, scan, articulation and arm target keys
+/// are left out when the episode has none (the last two: absent from episodes recorded before
+/// the keys existed).
 /// `steps` indexes observations; `actions` over `steps` needs
 /// `steps.end <= episode.steps()`.
 pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
@@ -115,6 +117,11 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
     if let Some(articulations) = articulations.filter(|a| !a.is_empty()) {
         let values = articulations.into_iter().flatten().collect();
         keys.push(KeyArray { name: "articulations", shape: vec![5], values: KeyValues::F32(values) });
+    }
+    let arm_targets: Option<Vec<[f32; 9]>> = lowdim.iter().map(|o| o.arm_target).collect();
+    if let Some(arm_targets) = arm_targets.filter(|a| !a.is_empty()) {
+        let values = arm_targets.into_iter().flatten().collect();
+        keys.push(KeyArray { name: "arm_target", shape: vec![9], values: KeyValues::F32(values) });
     }
     keys
 }

@@ -31,6 +31,14 @@ pub struct LowDimRecord {
     /// episodes recorded before it was added, which then have no such key.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub articulations: Option<[f32; 5]>,
+    /// The arm controller's end-effector target in the base frame, as [`Self::object_in_base`]
+    /// writes a pose: position, then the first two columns of its rotation matrix; the hand's own
+    /// pose while there is none (after a reset, before the next delta). The controller moves the
+    /// target by each delta and the hand follows it with a lag, so without it the hand's pose
+    /// does not say what the last commands asked. Proprioceptive: a robot knows its own
+    /// controller's target. `arm_target`; absent from episodes recorded before it was added.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_target: Option<[f32; 9]>,
 }
 
 /// The parts whose openings `articulations` holds, in its order. The bowl's position says where
@@ -65,6 +73,7 @@ impl LowDimRecord {
                 ARTICULATED_PARTS
                     .map(|name| env.scene().articulation(name).map_or(0.0, |a| a.open_fraction(env.world()))),
             ),
+            arm_target: Some(arm_target(env)),
         }
     }
 
@@ -76,6 +85,9 @@ impl LowDimRecord {
         stats.push("object", &self.object);
         if let Some(articulations) = &self.articulations {
             stats.push("articulations", articulations);
+        }
+        if let Some(arm_target) = &self.arm_target {
+            stats.push("arm_target", arm_target);
         }
     }
 
@@ -101,9 +113,27 @@ impl LowDimRecord {
         let (dx, dy) = (x - bx, y - by);
         let (s, c) = yaw.sin_cos();
         let q = Rotation::from_rotation_z(-yaw) * Rotation::from_xyzw(qx, qy, qz, qw).normalize();
-        let (a, b) = (q * rapier3d::math::Vector::X, q * rapier3d::math::Vector::Y);
-        [c * dx + s * dy, -s * dx + c * dy, z, a.x, a.y, a.z, b.x, b.y, b.z]
+        pose_as_nine([c * dx + s * dy, -s * dx + c * dy, z], q)
     }
+}
+
+/// The arm controller's target in the base frame ([`LowDimRecord::arm_target`]).
+fn arm_target(env: &Env) -> [f32; 9] {
+    let arm = &env.controllers().arm;
+    match arm.target {
+        Some((p, q)) if !arm.resetting => pose_as_nine(p, Rotation::from_array(q).normalize()),
+        _ => {
+            let hand = crate::controllers::ArmController::end_effector_in_base(env.robot(), env.world());
+            pose_as_nine(hand.translation.to_array(), hand.rotation)
+        }
+    }
+}
+
+/// A position and the first two columns of a rotation matrix: a pose without a quaternion's
+/// sign ambiguity.
+fn pose_as_nine([x, y, z]: [f32; 3], q: Rotation) -> [f32; 9] {
+    let (a, b) = (q * rapier3d::math::Vector::X, q * rapier3d::math::Vector::Y);
+    [x, y, z, a.x, a.y, a.z, b.x, b.y, b.z]
 }
 
 /// The action applied at a step, and the digest of the state it led to.
