@@ -224,6 +224,10 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
         policy_name: "tiny".into(),
         mode: ModeChoice::Sampled,
     };
+    // A step limit past the task's horizon, where the env ends every episode, is refused.
+    let too_long = RolloutSettings { horizon: 1_000_000, record: None, ..settings.clone() };
+    let refused = evaluate(&policy, &too_long, 40, 1, 9, 1, &|_| {}).expect_err("past the task's horizon");
+    assert!(refused.to_string().contains("task's own horizon"), "{refused}");
     let first = evaluate(&policy, &settings, 40, 2, 9, 2, &|_| {}).expect("evaluate");
     // A finished episode is never overwritten: the second evaluation records elsewhere.
     let settings_again = RolloutSettings { record: Some(dir.path().join("rollouts-again")), ..settings.clone() };

@@ -338,6 +338,14 @@ pub fn for_each_seed<T: Send>(
     run: &(dyn Fn(&mut Env, u64) -> anyhow::Result<T> + Sync),
 ) -> anyhow::Result<Vec<T>> {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    // The env ends every episode at its task's horizon: a longer limit would be silently cut.
+    let task_horizon = momart_sim::task_by_name(&settings.task)?.horizon();
+    anyhow::ensure!(
+        settings.horizon <= task_horizon,
+        "a step limit of {} is past the {} task's own horizon of {task_horizon} steps, where the env ends every episode: give at most that (0 for the task's own)",
+        settings.horizon,
+        settings.task
+    );
     let seeds: Vec<u64> = (first_seed..first_seed + episodes as u64).collect();
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);

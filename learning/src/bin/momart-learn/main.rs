@@ -107,7 +107,7 @@ enum Command {
         /// Seed of the policy's action sampling
         #[arg(long, default_value_t = 0)]
         sample_seed: u64,
-        /// Step limit per rollout [default: the task's horizon]
+        /// Step limit per rollout, at most the task's horizon [default: the task's horizon]
         #[arg(long, default_value_t = 0)]
         horizon: u32,
         /// Rollouts at once [default: one per core]
