@@ -81,6 +81,15 @@ impl ArmController {
         world.bodies[robot.base].position().inverse() * world.bodies[robot.gripper].position()
     }
 
+    /// Where the hand is being sent, in the base frame: the target while there is one, else (after
+    /// a reset, before the next delta) the hand's own pose.
+    pub fn target_or_hand(&self, robot: &Robot, world: &PhysicsWorld) -> Pose {
+        match self.target {
+            Some((p, q)) => Pose::from_parts(Vector::from(p), Rotation::from_array(q)),
+            None => Self::end_effector_in_base(robot, world),
+        }
+    }
+
     /// Whether every joint is within tolerance of the default pose.
     pub fn at_default_pose(config: &ArmConfig, robot: &Robot, world: &PhysicsWorld) -> bool {
         let multibody = robot_multibody(world, robot);

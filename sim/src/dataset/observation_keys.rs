@@ -113,17 +113,19 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
         let values = lowdim.iter().flat_map(value).collect();
         keys.push(KeyArray { name, shape: vec![dim], values: KeyValues::F32(values) });
     }
-    let articulations: Option<Vec<[f32; 5]>> = lowdim.iter().map(|o| o.articulations).collect();
-    if let Some(articulations) = articulations.filter(|a| !a.is_empty()) {
-        let values = articulations.into_iter().flatten().collect();
-        keys.push(KeyArray { name: "articulations", shape: vec![5], values: KeyValues::F32(values) });
-    }
-    let arm_targets: Option<Vec<[f32; 9]>> = lowdim.iter().map(|o| o.arm_target).collect();
-    if let Some(arm_targets) = arm_targets.filter(|a| !a.is_empty()) {
-        let values = arm_targets.into_iter().flatten().collect();
-        keys.push(KeyArray { name: "arm_target", shape: vec![9], values: KeyValues::F32(values) });
-    }
+    keys.extend(recorded_key("articulations", lowdim, |o| o.articulations));
+    keys.extend(recorded_key("arm_target", lowdim, |o| o.arm_target));
     keys
+}
+
+/// A key that only records made after it was added hold: `None` unless every step has it.
+fn recorded_key<const N: usize>(
+    name: &'static str,
+    lowdim: &[LowDimRecord],
+    value: impl Fn(&LowDimRecord) -> Option<[f32; N]>,
+) -> Option<KeyArray> {
+    let steps: Vec<[f32; N]> = lowdim.iter().map(value).collect::<Option<_>>().filter(|s: &Vec<_>| !s.is_empty())?;
+    Some(KeyArray { name, shape: vec![N], values: KeyValues::F32(steps.into_iter().flatten().collect()) })
 }
 
 /// A low-dimensional key: its name, width, and how to read it off a record.

@@ -119,14 +119,8 @@ impl LowDimRecord {
 
 /// The arm controller's target in the base frame ([`LowDimRecord::arm_target`]).
 fn arm_target(env: &Env) -> [f32; 9] {
-    let arm = &env.controllers().arm;
-    match arm.target {
-        Some((p, q)) if !arm.resetting => pose_as_nine(p, Rotation::from_array(q).normalize()),
-        _ => {
-            let hand = crate::controllers::ArmController::end_effector_in_base(env.robot(), env.world());
-            pose_as_nine(hand.translation.to_array(), hand.rotation)
-        }
-    }
+    let target = env.controllers().arm.target_or_hand(env.robot(), env.world());
+    pose_as_nine(target.translation.to_array(), target.rotation)
 }
 
 /// A position and the first two columns of a rotation matrix: a pose without a quaternion's

@@ -3,7 +3,6 @@
 use rapier3d::prelude::*;
 
 use super::navigation::{COARSE_STOP, Driving, FINE_STOP, OccupancyGrid, Pose2, StopTolerance, base_pose2, follow};
-use crate::controllers::ArmController;
 use crate::env::Env;
 use crate::servo::{action_array, arm_deltas_toward};
 
@@ -292,12 +291,7 @@ impl Executor {
         let base = *env.world().bodies[env.robot().base].position();
         // Steer the arm controller's target, not the lagging hand: the target then stops where
         // it should, instead of overshooting by the lag.
-        let current = match env.controllers().arm.target {
-            Some((p, q)) if !env.controllers().arm.resetting => {
-                Pose::from_parts(Vector::from(p), Rotation::from_array(q))
-            }
-            _ => ArmController::end_effector_in_base(env.robot(), env.world()),
-        };
+        let current = env.controllers().arm.target_or_hand(env.robot(), env.world());
         let (dp, dr) = arm_deltas_toward(&env.config().arm, &current, &(base.inverse() * target), speed * self.pace);
         Progress::Act(self.action([0.0; 2], dp, dr, false, env))
     }
