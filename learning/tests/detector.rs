@@ -378,6 +378,7 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
         record: Some(tmp.path().join("rollouts")),
         policy_name: "untrained".into(),
         mode: ModeChoice::Sampled,
+        grasp_confirm: 1,
     };
     let always = InterventionConfig {
         threshold: 0.0,

@@ -223,6 +223,7 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
         record: Some(dir.path().join("rollouts")),
         policy_name: "tiny".into(),
         mode: ModeChoice::Sampled,
+        grasp_confirm: 1,
     };
     // A step limit past the task's horizon, where the env ends every episode, is refused.
     let too_long = RolloutSettings { horizon: 1_000_000, record: None, ..settings.clone() };

@@ -11,6 +11,9 @@ pub const ACTION_DIM: usize = 10;
 pub const ACTION_NAMES: [&str; ACTION_DIM] =
     ["v_lin", "v_ang", "dx", "dy", "dz", "dax", "day", "daz", "grasp", "reset"];
 
+/// The index of `grasp`, the gripper command read by its sign.
+pub const GRASP_ENTRY: usize = 8;
+
 /// One 20 Hz command: `[v_lin, v_ang, dx, dy, dz, dax, day, daz, grasp, reset]`.
 ///
 /// Every entry is normalised to `[-1, 1]`:
@@ -74,7 +77,7 @@ impl Action {
 
     /// Whether the gripper is commanded closed.
     pub fn grasp(&self) -> bool {
-        self.0[8] > 0.0
+        self.0[GRASP_ENTRY] > 0.0
     }
 
     /// Whether the arm is commanded back to its default pose.

@@ -3,6 +3,7 @@
 
 mod counterfactual;
 mod episode_scores;
+mod grasp_debounce;
 mod intervention;
 mod open_loop;
 mod rollout;
@@ -13,6 +14,7 @@ pub use counterfactual::{
     first_firing,
 };
 pub use episode_scores::{EpisodeScore, score_episodes};
+pub use grasp_debounce::GraspDebounce;
 pub use intervention::{ErrorSignal, InterventionConfig, Supervisor, Verdict};
 pub use open_loop::{OpenLoopScore, WORST_STEPS, score_open_loop};
 pub use rollout::{

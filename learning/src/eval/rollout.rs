@@ -11,10 +11,11 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 use momart_sim::dataset::{KeyArray, live_observation_arrays};
 use momart_sim::episode::{EpisodeWriter, Source};
-use momart_sim::{Env, EnvConfig, Layout, ObservationSpec};
+use momart_sim::{Env, EnvConfig, GRASP_ENTRY, Layout, ObservationSpec};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
+use super::grasp_debounce::GraspDebounce;
 use super::intervention::{Supervisor, Verdict};
 use super::supervised_rollout::{DetectorWatch, Intervention, StateHistory, StepSignals};
 use crate::model::{
@@ -36,6 +37,9 @@ pub struct RolloutSettings {
     pub policy_name: String,
     /// Which mixture component each step's action comes from.
     pub mode: ModeChoice,
+    /// Consecutive draws that must ask for a change of the gripper command before it is
+    /// applied ([`GraspDebounce`]); 1: every draw applied, as robomimic does.
+    pub grasp_confirm: u32,
 }
 
 /// Which component of the policy's mixture a rollout step acts with. Either way every scale is
@@ -152,8 +156,8 @@ pub fn rollout(
     let (mut signals, mut interventions, mut terminated) = (Vec::new(), Vec::new(), false);
     let (mut detector_time, mut scored) = (0.0, 0u32);
     let mut mode = Mode::Policy { recovered: None };
-    // The gripper command held while the arm resets: the policy's last.
-    let mut grasp = 0.0f32;
+    // The gripper command, also held while the arm resets.
+    let mut grasp = GraspDebounce::new(settings.grasp_confirm);
     let mut writer = match &settings.record {
         Some(dir) => {
             std::fs::create_dir_all(dir)?;
@@ -191,7 +195,7 @@ pub fn rollout(
             Mode::Recovering { ref mut steps } => {
                 *steps += 1;
                 signals.extend(step_signals);
-                arm_reset(grasp)
+                arm_reset(grasp.held())
             }
             Mode::Policy { recovered } => {
                 let start = Instant::now();
@@ -229,9 +233,10 @@ pub fn rollout(
                 signals.extend(step_signals);
                 if let Mode::Recovering { .. } = mode {
                     // This step already resets instead of taking the policy's action.
-                    arm_reset(grasp)
+                    arm_reset(grasp.held())
                 } else {
-                    grasp = action[8];
+                    let mut action = action;
+                    action[GRASP_ENTRY] = grasp.apply(action[GRASP_ENTRY]);
                     action
                 }
             }
@@ -270,7 +275,7 @@ pub fn rollout(
 /// The arm reset command, holding the gripper command `grasp`, the base still.
 fn arm_reset(grasp: f32) -> Vec<f32> {
     let mut action = vec![0.0f32; momart_sim::ACTION_DIM];
-    action[8] = grasp;
+    action[GRASP_ENTRY] = grasp;
     action[9] = 1.0;
     action
 }

@@ -184,6 +184,13 @@ pub struct EvalConfig {
     /// Which mixture component the rollouts act with (`sampled`, robomimic's, or `most-likely`).
     #[serde(default)]
     pub mode: ModeChoice,
+    /// Consecutive draws that must ask for a change of the gripper command (1: every draw).
+    #[serde(default = "one_draw")]
+    pub grasp_confirm: u32,
+}
+
+fn one_draw() -> u32 {
+    1
 }
 
 impl TrainConfig {
@@ -253,6 +260,7 @@ impl TrainConfig {
                 jobs: 0,
                 record: true,
                 mode: ModeChoice::Sampled,
+                grasp_confirm: 1,
             },
         }
     }

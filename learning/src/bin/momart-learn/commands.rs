@@ -1,17 +1,16 @@
 //! The subcommands that train and evaluate.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use candle_core::{DType, Device};
 use momart_learning::data::{SequenceSampler, split_by_episode};
-use momart_learning::eval::{ModeChoice, RolloutSettings, default_jobs, evaluate, score_open_loop};
+use momart_learning::eval::{RolloutSettings, default_jobs, evaluate, score_open_loop};
 use momart_learning::model::{Crop, Parameters, Policy};
 use momart_learning::train::{
     EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prepare_cache,
     train as run_training,
 };
-use momart_sim::Layout;
 use rand::SeedableRng as _;
 
 fn print_epoch(m: &EpochMetrics) {
@@ -54,25 +53,16 @@ pub fn train(config: &TrainConfig, resume: bool) -> anyhow::Result<()> {
 #[allow(clippy::too_many_arguments)]
 pub fn eval(
     checkpoint: &Path,
-    task: Option<String>,
-    layout: Layout,
+    mut settings: RolloutSettings,
     episodes: usize,
     seed: u64,
     sample_seed: u64,
-    horizon: u32,
     jobs: Option<usize>,
-    record: Option<PathBuf>,
-    mode: ModeChoice,
 ) -> anyhow::Result<()> {
     let (policy, info) = open_checkpoint(checkpoint)?;
-    let settings = RolloutSettings {
-        task: task.unwrap_or_else(|| info.task.clone()),
-        layout,
-        horizon,
-        record,
-        policy_name: checkpoint.display().to_string(),
-        mode,
-    };
+    if settings.task.is_empty() {
+        settings.task.clone_from(&info.task);
+    }
     let jobs = jobs.unwrap_or_else(default_jobs);
     let start = Instant::now();
     let evaluation = evaluate(&policy, &settings, seed, episodes, sample_seed, jobs, &|r| {
@@ -86,11 +76,12 @@ pub fn eval(
         );
     })?;
     println!(
-        "{} {} (epoch {}, {:?} mode): success {:.1}% of {} rollouts, mean length {:.0} steps, policy {:.2} ms/step, {:.1} min on {jobs} threads",
+        "{} {} (epoch {}, {:?} mode, gripper changes after {} draws): success {:.1}% of {} rollouts, mean length {:.0} steps, policy {:.2} ms/step, {:.1} min on {jobs} threads",
         settings.task,
-        layout,
+        settings.layout,
         info.epoch,
         settings.mode,
+        settings.grasp_confirm,
         100.0 * evaluation.success_rate(),
         evaluation.rollouts.len(),
         evaluation.mean_steps(),

@@ -120,6 +120,11 @@ enum Command {
         /// low-noise evaluation) or the most likely
         #[arg(long, value_enum, default_value_t = ModeChoice::Sampled)]
         mode: ModeChoice,
+        /// Consecutive draws that must ask for a change of the gripper command before it is
+        /// applied (1: every draw, as robomimic; 2 ignores a lone draw that would drop what the
+        /// gripper holds)
+        #[arg(long, default_value_t = 1)]
+        grasp_confirm: u32,
         /// With this error detector (a checkpoint or a detector run's folder): roll every seed out
         /// without and, where it fires, with it, and print the paper's Table 2 row
         #[arg(long)]
@@ -224,6 +229,7 @@ fn main() -> anyhow::Result<()> {
             jobs,
             record,
             mode,
+            grasp_confirm,
             detector,
             signal,
             threshold,
@@ -233,10 +239,18 @@ fn main() -> anyhow::Result<()> {
             report,
         } => {
             let layout: momart_sim::Layout = layout.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+            let settings = RolloutSettings {
+                // Empty: the policy's own task.
+                task: task.unwrap_or_default(),
+                layout,
+                horizon,
+                record,
+                policy_name: checkpoint.display().to_string(),
+                mode,
+                grasp_confirm,
+            };
             match detector {
-                None => {
-                    commands::eval(&checkpoint, task, layout, episodes, seed, sample_seed, horizon, jobs, record, mode)?
-                }
+                None => commands::eval(&checkpoint, settings, episodes, seed, sample_seed, jobs)?,
                 Some(detector) => {
                     anyhow::ensure!(max_errors > 0, "--max-errors must be at least 1");
                     let intervention = InterventionConfig {
@@ -250,15 +264,6 @@ fn main() -> anyhow::Result<()> {
                         intervention,
                         compare: detector_commands::comparison(&compare, intervention)?,
                         report,
-                    };
-                    let settings = RolloutSettings {
-                        // Empty: the policy's own task.
-                        task: task.unwrap_or_default(),
-                        layout,
-                        horizon,
-                        record,
-                        policy_name: checkpoint.display().to_string(),
-                        mode,
                     };
                     detector_commands::eval(&checkpoint, &request, &settings, episodes, seed, sample_seed, jobs)?;
                 }
