@@ -50,7 +50,8 @@ pub fn train(config: &TrainConfig, resume: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Rolls the checkpoint out from `episodes` consecutive seeds and prints each rollout and the
+/// success rate; an empty `settings.task` is the policy's own.
 pub fn eval(
     checkpoint: &Path,
     mut settings: RolloutSettings,
