@@ -14,6 +14,9 @@ pub const ACTION_NAMES: [&str; ACTION_DIM] =
 /// The index of `grasp`, the gripper command read by its sign.
 pub const GRASP_ENTRY: usize = 8;
 
+/// The index of `reset`, the arm-reset command read by its sign.
+pub const RESET_ENTRY: usize = 9;
+
 /// One 20 Hz command: `[v_lin, v_ang, dx, dy, dz, dax, day, daz, grasp, reset]`.
 ///
 /// Every entry is normalised to `[-1, 1]`:
@@ -82,7 +85,7 @@ impl Action {
 
     /// Whether the arm is commanded back to its default pose.
     pub fn reset(&self) -> bool {
-        self.0[9] > 0.0
+        self.0[RESET_ENTRY] > 0.0
     }
 }
 

@@ -37,7 +37,7 @@ pub mod servo;
 mod sim_state;
 pub mod tasks;
 
-pub use action::{ACTION_DIM, ACTION_NAMES, Action, GRASP_ENTRY};
+pub use action::{ACTION_DIM, ACTION_NAMES, Action, GRASP_ENTRY, RESET_ENTRY};
 pub use contacts::RobotContact;
 pub use env::{CONTROL_HZ, Env, EnvConfig, StepOutcome};
 pub use error::{SimError, SimResult};

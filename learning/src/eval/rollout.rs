@@ -11,7 +11,7 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 use momart_sim::dataset::{KeyArray, live_observation_arrays};
 use momart_sim::episode::{EpisodeWriter, Source};
-use momart_sim::{Env, EnvConfig, GRASP_ENTRY, Layout, ObservationSpec};
+use momart_sim::{Env, EnvConfig, GRASP_ENTRY, Layout, ObservationSpec, RESET_ENTRY};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
@@ -276,7 +276,7 @@ pub fn rollout(
 fn arm_reset(grasp: f32) -> Vec<f32> {
     let mut action = vec![0.0f32; momart_sim::ACTION_DIM];
     action[GRASP_ENTRY] = grasp;
-    action[9] = 1.0;
+    action[RESET_ENTRY] = 1.0;
     action
 }
 

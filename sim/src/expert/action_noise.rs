@@ -14,6 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use crate::action::RESET_ENTRY;
 use crate::error::{SimError, SimResult};
 
 /// Entries perturbed: `v_lin, v_ang` and the six arm deltas; never grasp or reset.
@@ -96,7 +97,7 @@ impl NoiseProcess {
     pub(crate) fn perturb(&mut self, raw: &mut [f32; 10]) {
         let base = self.noise.base_level();
         let driving = raw[0] != 0.0;
-        let reaching = raw[2..8].iter().any(|v| *v != 0.0) && raw[9] <= 0.0;
+        let reaching = raw[2..8].iter().any(|v| *v != 0.0) && raw[RESET_ENTRY] <= 0.0;
         for (index, (value, entry)) in self.value.iter_mut().zip(raw.iter_mut()).enumerate() {
             let (sigma, rho, moving) = if index < 2 {
                 (base.sigma, base.correlation, driving)
