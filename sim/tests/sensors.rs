@@ -171,3 +171,34 @@ fn the_arm_target_is_the_controllers_target_and_the_hand_without_one() {
     let old: LowDimRecord = serde_json::from_value(json).unwrap();
     assert_eq!(old.arm_target, None);
 }
+
+#[test]
+fn the_gripper_key_is_the_fingers_opening_as_they_close() {
+    use momart_sim::episode::LowDimRecord;
+    let mut config = EnvConfig::new("table-setup-from-dishwasher");
+    config.observe.cameras = false;
+    let mut env = Env::new(config, 3).unwrap();
+    let fingers = |env: &Env| LowDimRecord::of(env).gripper.unwrap();
+
+    // Open at reset.
+    assert!(fingers(&env).iter().all(|f| (f - 0.05).abs() < 2e-3), "{:?}", fingers(&env));
+
+    // Closing on nothing: the first step already shows the fingers moving, and about a second
+    // later they are shut, with the grasped flag still 0 all the way.
+    let mut close = [0.0; 10];
+    close[momart_sim::GRASP_ENTRY] = 1.0;
+    env.step_slice(&close).unwrap();
+    let first = fingers(&env);
+    assert!(first.iter().all(|f| *f < 0.0495 && *f > 0.03), "after one step {first:?}");
+    for _ in 0..30 {
+        env.step_slice(&close).unwrap();
+    }
+    assert!(fingers(&env).iter().all(|f| *f < 0.005), "after 31 steps {:?}", fingers(&env));
+    assert!(!env.proprioception().grasped);
+
+    // A record written before the key existed reads without it.
+    let mut json = serde_json::to_value(LowDimRecord::of(&env)).unwrap();
+    json.as_object_mut().unwrap().remove("gripper");
+    let old: LowDimRecord = serde_json::from_value(json).unwrap();
+    assert_eq!(old.gripper, None);
+}

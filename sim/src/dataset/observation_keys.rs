@@ -57,9 +57,10 @@ pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
 /// (f32 rays), `proprio` (10), `proprio_nav` (2), `gt_nav` (4), `object` (7), `object_in_base` (9,
 /// derived from `object` and `gt_nav`: no recording stores it), `articulations` (5, see
 /// [`crate::episode::ARTICULATED_PARTS`]), `arm_target` (9, see
-/// [`crate::episode::LowDimRecord::arm_target`]). Camera, scan, articulation and arm target keys
-/// are left out when the episode has none (the last two: absent from episodes recorded before
-/// the keys existed).
+/// [`crate::episode::LowDimRecord::arm_target`]), `gripper` (2, see
+/// [`crate::episode::LowDimRecord::gripper`]). Camera, scan, articulation, arm target and gripper
+/// keys are left out when the episode has none (the last three: absent from episodes recorded
+/// before the keys existed).
 /// `steps` indexes observations; `actions` over `steps` needs
 /// `steps.end <= episode.steps()`.
 pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
@@ -115,6 +116,7 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
     }
     keys.extend(recorded_key("articulations", lowdim, |o| o.articulations));
     keys.extend(recorded_key("arm_target", lowdim, |o| o.arm_target));
+    keys.extend(recorded_key("gripper", lowdim, |o| o.gripper));
     keys
 }
 

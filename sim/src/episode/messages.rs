@@ -39,6 +39,14 @@ pub struct LowDimRecord {
     /// controller's target. `arm_target`; absent from episodes recorded before it was added.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arm_target: Option<[f32; 9]>,
+    /// The left and right finger's opening (m, 0 closed to 0.05 open). The gripper takes about a
+    /// second to close, and assisted grasp holds an object only once both fingers touch it:
+    /// until then `proprio`'s grasped flag is still 0 and the hand is still, so without this
+    /// a closing gripper looks like one about to close (robomimic's `gripper_qpos`; the paper's
+    /// policies see the fingers in the wrist camera). Proprioceptive. `gripper`; absent from
+    /// episodes recorded before it was added.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gripper: Option<[f32; 2]>,
 }
 
 /// The parts whose openings `articulations` holds, in its order. The bowl's position says where
@@ -74,6 +82,7 @@ impl LowDimRecord {
                     .map(|name| env.scene().articulation(name).map_or(0.0, |a| a.open_fraction(env.world()))),
             ),
             arm_target: Some(arm_target(env)),
+            gripper: Some(finger_openings(env)),
         }
     }
 
@@ -88,6 +97,9 @@ impl LowDimRecord {
         }
         if let Some(arm_target) = &self.arm_target {
             stats.push("arm_target", arm_target);
+        }
+        if let Some(gripper) = &self.gripper {
+            stats.push("gripper", gripper);
         }
     }
 
@@ -121,6 +133,12 @@ impl LowDimRecord {
 fn arm_target(env: &Env) -> [f32; 9] {
     let target = env.controllers().arm.target_or_hand(env.robot(), env.world());
     pose_as_nine(target.translation.to_array(), target.rotation)
+}
+
+/// The fingers' joint positions ([`LowDimRecord::gripper`]).
+fn finger_openings(env: &Env) -> [f32; 2] {
+    let multibody = crate::controllers::robot_multibody(env.world(), env.robot());
+    env.robot().fingers.each_ref().map(|finger| crate::controllers::joint_position(multibody, finger))
 }
 
 /// A position and the first two columns of a rotation matrix: a pose without a quaternion's
