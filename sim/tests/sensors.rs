@@ -184,7 +184,7 @@ fn the_gripper_key_is_the_fingers_opening_as_they_close() {
     assert!(fingers(&env).iter().all(|f| (f - 0.05).abs() < 2e-3), "{:?}", fingers(&env));
 
     // Closing on nothing: the first step already shows the fingers moving, and about a second
-    // later they are shut, with the grasped flag still 0 all the way.
+    // later they are shut, with nothing grasped.
     let mut close = [0.0; 10];
     close[momart_sim::GRASP_ENTRY] = 1.0;
     env.step_slice(&close).unwrap();

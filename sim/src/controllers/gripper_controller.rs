@@ -101,6 +101,12 @@ impl GripperController {
         }
     }
 
+    /// The left and right finger's opening (m, 0 closed to [`OPEN`]).
+    pub fn finger_openings(robot: &Robot, world: &PhysicsWorld) -> [f32; 2] {
+        let multibody = robot_multibody(world, robot);
+        robot.fingers.each_ref().map(|finger| joint_position(multibody, finger))
+    }
+
     /// Whether an object is held.
     pub fn is_grasping(&self) -> bool {
         self.attached.is_some()

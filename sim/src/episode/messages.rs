@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::stats::StatsSet;
 use super::{step_time_ns, topics::frames};
+use crate::controllers::GripperController;
 use crate::render::{CameraIntrinsics, RgbdFrame};
 use crate::{Env, LaserConfig, Proprioception, kitchen::names};
 
@@ -82,7 +83,7 @@ impl LowDimRecord {
                     .map(|name| env.scene().articulation(name).map_or(0.0, |a| a.open_fraction(env.world()))),
             ),
             arm_target: Some(arm_target(env)),
-            gripper: Some(finger_openings(env)),
+            gripper: Some(GripperController::finger_openings(env.robot(), env.world())),
         }
     }
 
@@ -133,12 +134,6 @@ impl LowDimRecord {
 fn arm_target(env: &Env) -> [f32; 9] {
     let target = env.controllers().arm.target_or_hand(env.robot(), env.world());
     pose_as_nine(target.translation.to_array(), target.rotation)
-}
-
-/// The fingers' joint positions ([`LowDimRecord::gripper`]).
-fn finger_openings(env: &Env) -> [f32; 2] {
-    let multibody = crate::controllers::robot_multibody(env.world(), env.robot());
-    env.robot().fingers.each_ref().map(|finger| crate::controllers::joint_position(multibody, finger))
 }
 
 /// A position and the first two columns of a rotation matrix: a pose without a quaternion's

@@ -323,6 +323,5 @@ fn near_default_pose(env: &Env, tolerance: f32) -> bool {
 
 /// Whether both fingers are (nearly) fully open.
 fn fingers_open(env: &Env) -> bool {
-    let multibody = crate::controllers::robot_multibody(env.world(), env.robot());
-    env.robot().fingers.iter().all(|f| crate::controllers::joint_position(multibody, f) > 0.045)
+    crate::controllers::GripperController::finger_openings(env.robot(), env.world()).iter().all(|f| *f > 0.045)
 }
