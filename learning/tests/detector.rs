@@ -204,6 +204,27 @@ fn the_counterfactual_counts_and_rates_follow_the_papers_definitions() {
         compared[1].1,
         DetectionCounts { true_positives: 1, false_positives: 0, true_negatives: 1, false_negatives: 0 }
     );
+
+    // Recorded rollouts scored afterwards (`score-detector`) count as the run without the
+    // detector: a threshold between the two episodes' largest errors catches only the failure,
+    // one below both fires on the success too.
+    use momart_learning::eval::{EpisodeScore, detection_counts};
+    let scored = |file: &str, success, signals: &[StepSignals]| EpisodeScore {
+        file: file.to_owned(),
+        success,
+        signals: signals.iter().map(|s| StepSignals { policy_nll: None, ..*s }).collect(),
+    };
+    let scores = [scored("a.mcap", false, &failed), scored("b.mcap", true, &succeeded)];
+    let r = ErrorSignal::Reconstruction;
+    assert_eq!(
+        detection_counts(&scores, r, 0.05),
+        DetectionCounts { true_positives: 1, false_positives: 0, true_negatives: 1, false_negatives: 0 }
+    );
+    assert_eq!(
+        detection_counts(&scores, r, 0.03),
+        DetectionCounts { true_positives: 1, false_positives: 1, true_negatives: 0, false_negatives: 0 }
+    );
+    assert_eq!(detection_counts(&scores, r, 0.1).recall(), Some(0.0));
 }
 
 /// Records an episode of `steps` actions `action(step)` from `seed`, cameras on, marked

@@ -5,6 +5,7 @@
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
+use super::counterfactual::DetectionCounts;
 use super::intervention::ErrorSignal;
 use super::supervised_rollout::StepSignals;
 use crate::data::{Batch, DatasetCache};
@@ -42,6 +43,14 @@ impl EpisodeScore {
     pub fn first_above(&self, signal: ErrorSignal, threshold: f64) -> Option<u32> {
         self.values(signal).into_iter().find(|e| e.1.is_nan() || e.1 > threshold).map(|e| e.0)
     }
+}
+
+/// The paper's counts for `signal` at `threshold` over recorded rollouts of a policy: a rollout
+/// recorded without the detector is the counterfactual's run without it, and the same as the run
+/// with it up to the first firing, so these are the counts `eval --detector` reports for those
+/// seeds (a detection is true when the episode failed).
+pub fn detection_counts(scores: &[EpisodeScore], signal: ErrorSignal, threshold: f64) -> DetectionCounts {
+    DetectionCounts::tally(scores.iter().map(|s| (s.first_above(signal, threshold).is_some(), s.success)))
 }
 
 /// Scores every episode of `cache` (which holds the detector's image keys), `batch` pairs at a

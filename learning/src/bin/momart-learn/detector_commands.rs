@@ -5,10 +5,11 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use anyhow::Context as _;
 use momart_learning::data::{CacheSelection, DatasetCache, build_cache};
 use momart_learning::eval::{
-    DetectionEvaluation, ErrorSignal, InterventionConfig, RolloutSettings, default_jobs, evaluate_detection,
-    score_episodes,
+    DetectionEvaluation, EpisodeScore, ErrorSignal, InterventionConfig, RolloutSettings, default_jobs,
+    detection_counts, evaluate_detection, score_episodes,
 };
 use momart_learning::train::{
     DetectorEpochMetrics, DetectorTrainConfig, TrainProgress, open_checkpoint, open_detector, train_detector,
@@ -216,8 +217,15 @@ fn write_report(dir: &Path, evaluation: &DetectionEvaluation) -> anyhow::Result<
 }
 
 /// Scores every episode of `dataset` and prints, per episode, its mean and largest error and the
-/// first step above `threshold`; with `plots`, each episode's curve.
-pub fn score(detector: &Path, dataset: &Path, threshold: f64, plots: Option<&Path>) -> anyhow::Result<()> {
+/// first step above `threshold`; with `plots`, each episode's curve; with `signals`, each episode's
+/// signals at every step.
+pub fn score(
+    detector: &Path,
+    dataset: &Path,
+    threshold: f64,
+    plots: Option<&Path>,
+    signals: Option<&Path>,
+) -> anyhow::Result<()> {
     let (detector, info) = open_detector(detector)?;
     let keys = detector.config().state.images.iter().map(|i| i.name.clone()).collect();
     let path = dataset.join("score.cache");
@@ -247,6 +255,15 @@ pub fn score(detector: &Path, dataset: &Path, threshold: f64, plots: Option<&Pat
             let name = s.file.trim_end_matches(".mcap");
             write_signal_plot(&dir.join(format!("{name}.png")), name, r.name(), &s.values(r), threshold)?;
         }
+        if let Some(dir) = signals {
+            std::fs::create_dir_all(dir)?;
+            let path = dir.join(format!("{}.jsonl", s.file.trim_end_matches(".mcap")));
+            let mut file = std::io::BufWriter::new(std::fs::File::create(&path)?);
+            for step in &s.signals {
+                writeln!(file, "{}", serde_json::to_string(step)?)?;
+            }
+            file.flush().with_context(|| format!("cannot write {}", path.display()))?;
+        }
     }
     let fired = scores.iter().filter(|s| s.first_above(r, threshold).is_some()).count();
     println!(
@@ -267,5 +284,30 @@ pub fn score(detector: &Path, dataset: &Path, threshold: f64, plots: Option<&Pat
         })
         .collect();
     println!("largest over these episodes: {}", largest.join(","));
+    print_threshold_sweep(&scores, threshold);
     Ok(())
+}
+
+/// Precision and recall around `threshold` if the episodes are a policy's rollouts recorded
+/// without the detector (`eval --record`): the counts `eval --detector` would report at each psi,
+/// so that one set of rollouts chooses the threshold.
+fn print_threshold_sweep(scores: &[EpisodeScore], threshold: f64) {
+    let failed = scores.iter().filter(|s| !s.success).count();
+    if failed == 0 || failed == scores.len() {
+        return println!(
+            "(all {} episodes {}: no precision and recall to sweep)",
+            scores.len(),
+            if failed == 0 { "succeeded" } else { "failed" }
+        );
+    }
+    println!("as rollouts without the detector ({failed} of {} failed): precision and recall at psi", scores.len());
+    println!("| psi | fired | precision | recall |");
+    println!("|---|---|---|---|");
+    let percent = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{:.1}%", 100.0 * v));
+    for factor in [0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0] {
+        let psi = threshold * factor;
+        let c = detection_counts(scores, ErrorSignal::Reconstruction, psi);
+        let fired = c.true_positives + c.false_positives;
+        println!("| {psi:.4} | {fired} | {} | {} |", percent(c.precision()), percent(c.recall()));
+    }
 }

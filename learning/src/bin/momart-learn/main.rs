@@ -175,6 +175,9 @@ enum Command {
         /// Write each episode's error curve with the threshold as PNG into this folder
         #[arg(long)]
         plots: Option<PathBuf>,
+        /// Write each episode's signals at every step as JSON lines into this folder
+        #[arg(long)]
+        signals: Option<PathBuf>,
     },
     /// Measure training speed: the loader alone and the full step, for a config
     BenchTrain {
@@ -272,8 +275,8 @@ fn main() -> anyhow::Result<()> {
         Command::OpenLoop { checkpoint, dataset, episodes } => {
             commands::open_loop(&checkpoint, dataset.as_deref(), episodes)?;
         }
-        Command::ScoreDetector { detector, dataset, threshold, plots } => {
-            detector_commands::score(&detector, &dataset, threshold, plots.as_deref())?;
+        Command::ScoreDetector { detector, dataset, threshold, plots, signals } => {
+            detector_commands::score(&detector, &dataset, threshold, plots.as_deref(), signals.as_deref())?;
         }
         Command::BenchTrain { config, steps } => commands::bench_train(&TrainConfig::load(&config)?, steps)?,
         Command::Cache { dir, out, all, keys } => {
