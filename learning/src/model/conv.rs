@@ -88,6 +88,38 @@ fn for_each_run(g: &ConvGeometry, d: &Dims, (ki, kj): (usize, usize), mut f: imp
     }
 }
 
+/// `out[j] = input[j * step]`. Strides 1 and 2 (every convolution of the presets) have their own
+/// loops: with the stride known at compile time the copy vectorises (measured 2x faster than
+/// `step_by` with a runtime stride).
+fn gather<T: WithDType>(input: &[T], out: &mut [T], step: usize) {
+    let Some(last) = out.len().checked_sub(1) else { return };
+    match step {
+        1 => out.copy_from_slice(&input[..out.len()]),
+        2 => {
+            for (o, pair) in out[..last].iter_mut().zip(input[..2 * last].chunks_exact(2)) {
+                *o = pair[0];
+            }
+            out[last] = input[2 * last];
+        }
+        _ => out.iter_mut().zip(input.iter().step_by(step)).for_each(|(o, &v)| *o = v),
+    }
+}
+
+/// `input[j * step] += values[j]`, the adjoint of [`gather`].
+fn scatter_add<T: WithDType>(values: &[T], input: &mut [T], step: usize) {
+    let Some(last) = values.len().checked_sub(1) else { return };
+    match step {
+        1 => input[..values.len()].iter_mut().zip(values).for_each(|(x, &v)| *x += v),
+        2 => {
+            for (pair, &v) in input[..2 * last].chunks_exact_mut(2).zip(&values[..last]) {
+                pair[0] += v;
+            }
+            input[2 * last] += values[last];
+        }
+        _ => input.iter_mut().step_by(step).zip(values).for_each(|(x, &v)| *x += v),
+    }
+}
+
 /// One image `[c, h, w]` → its columns `[c*kh*kw, oh*ow]` (every entry written, once).
 fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims) {
     let (kh, kw) = g.kernel;
@@ -104,12 +136,7 @@ fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims)
                 let mut written = 0;
                 for_each_run(g, d, (ki, kj), |o, i, len| {
                     row[written..o].fill(T::zero());
-                    let out = &mut row[o..o + len];
-                    if step == 1 {
-                        out.copy_from_slice(&channel[i..i + len]);
-                    } else {
-                        out.iter_mut().zip(channel[i..].iter().step_by(step)).for_each(|(o, &v)| *o = v);
-                    }
+                    gather(&channel[i..], &mut row[o..o + len], step);
                     written = o + len;
                 });
                 row[written..].fill(T::zero());
@@ -131,10 +158,7 @@ fn col2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims)
             for kj in 0..kw {
                 let r = (c * kh + ki) * kw + kj;
                 let row = &cols[r * plane..(r + 1) * plane];
-                for_each_run(g, d, (ki, kj), |o, i, len| {
-                    let input = channel[i..].iter_mut().step_by(step);
-                    input.zip(&row[o..o + len]).for_each(|(x, &v)| *x += v);
-                });
+                for_each_run(g, d, (ki, kj), |o, i, len| scatter_add(&row[o..o + len], &mut channel[i..], step));
             }
         }
     }
