@@ -76,7 +76,7 @@ pub fn episode_file_name(
     };
     let noise = noise.map_or(String::new(), |n| {
         let base = n.base.map_or(String::new(), |b| format!("-base{}x{}", b.sigma, b.correlation));
-        format!("-noise{}x{}{base}", n.sigma, n.correlation)
+        format!("-noise{}x{}{base}", n.arm.sigma, n.arm.correlation)
     });
     format!("{task}-{layout}-{mode}{noise}-{seed:06}.{}", episode::EPISODE_EXTENSION)
 }

@@ -106,8 +106,8 @@ impl EpisodeHeader {
             }
         };
         if let Some(noise) = &self.action_noise {
-            m.insert("action_noise_sigma".into(), noise.sigma.to_string());
-            m.insert("action_noise_correlation".into(), noise.correlation.to_string());
+            m.insert("action_noise_sigma".into(), noise.arm.sigma.to_string());
+            m.insert("action_noise_correlation".into(), noise.arm.correlation.to_string());
             if let Some(base) = noise.base {
                 m.insert("action_noise_base_sigma".into(), base.sigma.to_string());
                 m.insert("action_noise_base_correlation".into(), base.correlation.to_string());
@@ -135,20 +135,21 @@ impl EpisodeHeader {
         };
         // Absent in episodes recorded without noise, and in those written before it existed.
         // The base's own level is absent where it equals the arm's.
-        let action_noise = match m.contains_key("action_noise_sigma") {
-            true => {
-                let arm = ActionNoise::new(parse(m, "action_noise_sigma")?, parse(m, "action_noise_correlation")?);
-                let noise = match m.contains_key("action_noise_base_sigma") {
-                    true => {
-                        let base: (f32, f32) =
-                            (parse(m, "action_noise_base_sigma")?, parse(m, "action_noise_base_correlation")?);
-                        arm.and_then(|n| n.with_base(base.0, base.1))
-                    }
-                    false => arm,
+        let level = |key: &str| -> Result<Option<(f32, f32)>, String> {
+            let (sigma, correlation) = (format!("{key}_sigma"), format!("{key}_correlation"));
+            m.contains_key(&sigma).then(|| Ok((parse(m, &sigma)?, parse(m, &correlation)?))).transpose()
+        };
+        let action_noise = match (level("action_noise")?, level("action_noise_base")?) {
+            (None, None) => None,
+            (None, Some(_)) => return Err("a base noise level without the action noise's".into()),
+            (Some((sigma, correlation)), base) => {
+                let noise = ActionNoise::new(sigma, correlation);
+                let noise = match base {
+                    Some((sigma, correlation)) => noise.and_then(|n| n.with_base(sigma, correlation)),
+                    None => noise,
                 };
                 Some(noise.map_err(|e| e.to_string())?)
             }
-            false => None,
         };
         let size = get(m, "camera_size")?;
         let camera_size = size

@@ -20,47 +20,53 @@ use crate::error::{SimError, SimResult};
 /// Entries perturbed: `v_lin, v_ang` and the six arm deltas; never grasp or reset.
 const PERTURBED: usize = 8;
 
-/// How much noise, and how slowly it changes.
+/// How much noise, and how slowly it changes: the arm's level, and the base's where it differs.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ActionNoise {
+    /// The arm's level, and the base's unless `base` is set (serialised as this struct's own
+    /// `sigma` and `correlation`).
+    #[serde(flatten)]
+    pub arm: NoiseLevel,
+    /// The base's own level (`v_lin`, `v_ang`), where it differs from the arm's. A learner's
+    /// errors in driving (a turn at half the rate, set off early) are far larger than in its arm
+    /// motions, and DART's noise should be about as large as the learner's errors.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<NoiseLevel>,
+}
+
+/// One noise level: an AR(1) process's stationary standard deviation and step-to-step
+/// correlation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NoiseLevel {
     /// Standard deviation of each perturbed entry, in action units (the entries span [-1, 1]).
     pub sigma: f32,
     /// Correlation of the noise from one step to the next, in [0, 1): 0 is independent per
     /// step; 0.8 keeps a perturbation for about 5 steps (a quarter second), long enough to move
     /// the robot off its path.
     pub correlation: f32,
-    /// The base's own noise (`v_lin`, `v_ang`), where it differs from the arm's. A learner's
-    /// errors in driving (a turn at half the rate, set off early) are far larger than in its arm
-    /// motions, and DART's noise should be about as large as the learner's errors.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub base: Option<BaseNoise>,
-}
-
-/// The base's noise level, as [`ActionNoise`]'s `sigma` and `correlation`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct BaseNoise {
-    /// Standard deviation of `v_lin` and `v_ang`'s noise, in action units.
-    pub sigma: f32,
-    /// Its step-to-step correlation, in [0, 1).
-    pub correlation: f32,
 }
 
 impl ActionNoise {
     /// Validated noise settings, the same for the base and the arm.
     pub fn new(sigma: f32, correlation: f32) -> SimResult<Self> {
-        check_level("action noise", sigma, correlation)?;
-        Ok(Self { sigma, correlation, base: None })
+        Ok(Self { arm: NoiseLevel::checked("action noise", sigma, correlation)?, base: None })
     }
 
     /// The same settings with the base's own noise level.
     pub fn with_base(self, sigma: f32, correlation: f32) -> SimResult<Self> {
-        check_level("base noise", sigma, correlation)?;
-        Ok(Self { base: Some(BaseNoise { sigma, correlation }), ..self })
+        Ok(Self { base: Some(NoiseLevel::checked("base noise", sigma, correlation)?), ..self })
     }
 
     /// The base's level: its own, else the arm's.
-    pub fn base_level(&self) -> BaseNoise {
-        self.base.unwrap_or(BaseNoise { sigma: self.sigma, correlation: self.correlation })
+    pub fn base_level(&self) -> NoiseLevel {
+        self.base.unwrap_or(self.arm)
+    }
+}
+
+impl NoiseLevel {
+    fn checked(what: &str, sigma: f32, correlation: f32) -> SimResult<Self> {
+        check_level(what, sigma, correlation)?;
+        Ok(Self { sigma, correlation })
     }
 }
 
@@ -102,7 +108,7 @@ impl NoiseProcess {
             let (sigma, rho, moving) = if index < 2 {
                 (base.sigma, base.correlation, driving)
             } else {
-                (self.noise.sigma, self.noise.correlation, reaching)
+                (self.noise.arm.sigma, self.noise.arm.correlation, reaching)
             };
             let normal: f32 = StandardNormal.sample(&mut self.rng);
             *value = rho * *value + sigma * (1.0 - rho * rho).sqrt() * normal;

@@ -13,7 +13,7 @@ mod navigation;
 mod plans;
 mod skill;
 
-pub use action_noise::{ActionNoise, BaseNoise};
+pub use action_noise::{ActionNoise, NoiseLevel};
 pub use navigation::OccupancyGrid;
 pub use skill::Skill;
 

@@ -346,7 +346,7 @@ fn experts(
 ) -> anyhow::Result<()> {
     let with_noise = noise.map_or(String::new(), |n| {
         let base = n.base.map_or(String::new(), |b| format!(", the base's {} correlated {}", b.sigma, b.correlation));
-        format!(", action noise {} correlated {}{base}", n.sigma, n.correlation)
+        format!(", action noise {} correlated {}{base}", n.arm.sigma, n.arm.correlation)
     });
     println!(
         "{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}{with_noise}, {layout} layout, seeds {seeds:?})",
