@@ -324,6 +324,10 @@ fn the_base_own_noise_perturbs_it_only_while_it_drives_and_is_recorded() {
 
     let e = ActionNoise::new(0.02, 0.8).and_then(|n| n.with_base(0.1, 1.0)).expect_err("out of range");
     assert!(e.to_string().contains("base noise correlation"), "{e}");
+    // The dataset index's JSON of a noise level, as every index written so far has it.
+    let json = r#"{"sigma":0.02,"correlation":0.8,"base":{"sigma":0.2,"correlation":0.9}}"#;
+    assert_eq!(serde_json::from_str::<ActionNoise>(json).expect("parse"), noise);
+    assert_eq!(serde_json::to_string(&noise).expect("json"), json);
 }
 
 #[test]
