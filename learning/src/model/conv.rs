@@ -8,8 +8,10 @@
 //! adds every gradient into a fresh zero tensor) spent more time in page faults than in
 //! arithmetic. Here each image's columns live in a per-thread buffer of about a megabyte, and the
 //! products are nalgebra's strided gemm (matrixmultiply): forward `out = W x cols`, backward
-//! `dW += dout x cols^T` and `dx = col2im(W^T x dout)`. Every size works. On other devices the
-//! layer uses candle's `conv2d` (cuDNN on CUDA).
+//! `dW += dout x cols^T` and `dx = col2im(W^T x dout)`. Every size works. The light trunk's 4x4
+//! stride-2 kernels over 16 or more channels take the Winograd form of `winograd_conv.rs`
+//! instead (2.1x fewer multiplications). On other devices the layer uses candle's `conv2d`
+//! (cuDNN on CUDA).
 
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType};
@@ -17,6 +19,7 @@ use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
 use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_slices};
+use super::winograd_conv;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -47,11 +50,11 @@ impl ConvGeometry {
 
 /// The sizes of one call.
 #[derive(Clone, Copy, Debug)]
-struct Dims {
-    channels: usize,
-    input: (usize, usize),
-    output: (usize, usize),
-    out_channels: usize,
+pub(crate) struct Dims {
+    pub(crate) channels: usize,
+    pub(crate) input: (usize, usize),
+    pub(crate) output: (usize, usize),
+    pub(crate) out_channels: usize,
 }
 
 impl Dims {
@@ -61,7 +64,7 @@ impl Dims {
     fn plane(&self) -> usize {
         self.output.0 * self.output.1
     }
-    fn image(&self) -> usize {
+    pub(crate) fn image(&self) -> usize {
         self.channels * self.input.0 * self.input.1
     }
 }
@@ -164,14 +167,15 @@ fn col2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims)
     }
 }
 
-/// Images per rayon task: one task per thread, so that each allocates its scratch buffers once.
-fn per_thread(images: usize) -> usize {
+/// Images (or groups of them) per rayon task: one task per thread, so that each allocates its
+/// scratch buffers once.
+pub(crate) fn per_thread(images: usize) -> usize {
     images.div_ceil(rayon::current_num_threads()).max(1)
 }
 
 /// `out[i] = weight x im2col(x[i]) + bias` for every image (as `out^T = cols^T x weight^T`),
 /// then the ReLU if asked for.
-fn forward<T: WithDType + nalgebra::RealField>(
+pub(crate) fn forward_im2col<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
     bias: &[T],
@@ -204,11 +208,11 @@ fn forward<T: WithDType + nalgebra::RealField>(
 }
 
 /// The gradients of one call.
-struct Gradients<T> {
+pub(crate) struct Gradients<T> {
     /// `None` when nothing needs it (the first layer's input images).
-    x: Option<Vec<T>>,
-    weight: Vec<T>,
-    bias: Vec<T>,
+    pub(crate) x: Option<Vec<T>>,
+    pub(crate) weight: Vec<T>,
+    pub(crate) bias: Vec<T>,
 }
 
 /// Per-thread sums and scratch buffers of [`backward`].
@@ -225,7 +229,7 @@ struct BackwardScratch<T> {
 /// per image, the ReLU's mask and the bias sums in one pass, `dW += dout x cols^T` and
 /// `dcols^T = dout^T x W`. Only the small `dout` of each image is transposed, not its columns.
 /// (candle's `sum((0, 2, 3))` for the bias and the mask as three tensor ops took 15% of a step.)
-fn backward<T: WithDType + nalgebra::RealField>(
+pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
     grad: &[T],
@@ -303,6 +307,40 @@ fn backward<T: WithDType + nalgebra::RealField>(
     let mut dw = zeros(totals.dw_t.len());
     transpose(&totals.dw_t, rows, o, &mut dw);
     Gradients { x: dx, weight: dw, bias: totals.db }
+}
+
+/// The forward pass in the faster form: Winograd's for the light trunk's 4x4 stride-2 kernels
+/// over enough channels and images, im2col + gemm for every other.
+fn forward<T: WithDType + nalgebra::RealField>(
+    x: &[T],
+    weight: &[T],
+    bias: &[T],
+    relu: bool,
+    g: &ConvGeometry,
+    d: &Dims,
+) -> Vec<T> {
+    if winograd_conv::applies(g, d, x.len() / d.image()) {
+        winograd_conv::forward(x, weight, bias, relu, g, d)
+    } else {
+        forward_im2col(x, weight, bias, relu, g, d)
+    }
+}
+
+/// The backward pass in the same form as [`forward`]'s.
+fn backward<T: WithDType + nalgebra::RealField>(
+    x: &[T],
+    weight: &[T],
+    grad: &[T],
+    relu_out: Option<&[T]>,
+    need_dx: bool,
+    g: &ConvGeometry,
+    d: &Dims,
+) -> Gradients<T> {
+    if winograd_conv::applies(g, d, x.len() / d.image()) {
+        winograd_conv::backward(x, weight, grad, relu_out, need_dx, g, d)
+    } else {
+        backward_im2col(x, weight, grad, relu_out, need_dx, g, d)
+    }
 }
 
 /// `conv(x [n, c, h, w], weight [o, c*kh*kw]) + bias [o]` → `[n, o, oh, ow]`, optionally

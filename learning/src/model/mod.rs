@@ -18,6 +18,7 @@ mod recurrent;
 mod resnet18;
 mod scan_encoder;
 mod tiered_rnn;
+mod winograd_conv;
 
 pub use conv::{Conv, ConvGeometry};
 pub(crate) use cpu_buffers::with_slices;
