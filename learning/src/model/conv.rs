@@ -282,31 +282,35 @@ pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
         }
         s
     };
-    let sum = |mut a: BackwardScratch<T>, b: BackwardScratch<T>| {
-        a.dw_t.iter_mut().zip(b.dw_t).for_each(|(a, b)| *a += b);
-        a.db.iter_mut().zip(b.db).for_each(|(a, b)| *a += b);
-        a
+    // The reduction carries only the sums: its identity would otherwise allocate a whole scratch.
+    let sums = || (zeros(o * rows), zeros(o));
+    let sum = |(mut dw_t, mut db): (Vec<T>, Vec<T>), (dw_t2, db2): (Vec<T>, Vec<T>)| {
+        dw_t.iter_mut().zip(dw_t2).for_each(|(a, b)| *a += b);
+        db.iter_mut().zip(db2).for_each(|(a, b)| *a += b);
+        (dw_t, db)
     };
     let min_len = per_thread(images);
     let mut dx = if need_dx { Some(zeros(x.len())) } else { None };
-    let totals = match dx.as_mut() {
+    let (dw_t, db) = match dx.as_mut() {
         Some(dx) => dx
             .par_chunks_mut(d.image())
             .enumerate()
             .map(|(i, dx)| (i, Some(dx)))
             .with_min_len(min_len)
             .fold(scratch, step)
-            .reduce(scratch, sum),
+            .map(|s| (s.dw_t, s.db))
+            .reduce(sums, sum),
         None => (0..images)
             .into_par_iter()
             .map(|i| (i, None))
             .with_min_len(min_len)
             .fold(scratch, step)
-            .reduce(scratch, sum),
+            .map(|s| (s.dw_t, s.db))
+            .reduce(sums, sum),
     };
-    let mut dw = zeros(totals.dw_t.len());
-    transpose(&totals.dw_t, rows, o, &mut dw);
-    Gradients { x: dx, weight: dw, bias: totals.db }
+    let mut dw = zeros(dw_t.len());
+    transpose(&dw_t, rows, o, &mut dw);
+    Gradients { x: dx, weight: dw, bias: db }
 }
 
 /// The forward pass in the faster form: Winograd's for the light trunk's 4x4 stride-2 kernels

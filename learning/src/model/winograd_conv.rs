@@ -493,29 +493,33 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
         }
         s
     };
-    let sum = |mut a: BackwardScratch<T>, b: BackwardScratch<T>| {
-        a.du.iter_mut().zip(b.du).for_each(|(a, b)| *a += b);
-        a.db.iter_mut().zip(b.db).for_each(|(a, b)| *a += b);
-        a
+    // The reduction carries only the sums: its identity would otherwise allocate a whole scratch.
+    let sums = || (zeros(XI * cp * o), zeros(o));
+    let sum = |(mut du, mut db): (Vec<T>, Vec<T>), (du2, db2): (Vec<T>, Vec<T>)| {
+        du.iter_mut().zip(du2).for_each(|(a, b)| *a += b);
+        db.iter_mut().zip(db2).for_each(|(a, b)| *a += b);
+        (du, db)
     };
     let min_len = per_thread(images.div_ceil(t.group));
     let mut dx = if need_dx { Some(zeros(x.len())) } else { None };
-    let totals = match dx.as_mut() {
+    let (du, db) = match dx.as_mut() {
         Some(dx) => dx
             .par_chunks_mut(t.group * d.image())
             .enumerate()
             .map(|(k, dx)| (k, Some(dx)))
             .with_min_len(min_len)
             .fold(scratch, step)
-            .reduce(scratch, sum),
+            .map(|s| (s.du, s.db))
+            .reduce(sums, sum),
         None => (0..images.div_ceil(t.group))
             .into_par_iter()
             .map(|k| (k, None))
             .with_min_len(min_len)
             .fold(scratch, step)
-            .reduce(scratch, sum),
+            .map(|s| (s.du, s.db))
+            .reduce(sums, sum),
     };
-    Gradients { x: dx, weight: weight_gradient(&totals.du, d), bias: totals.db }
+    Gradients { x: dx, weight: weight_gradient(&du, d), bias: db }
 }
 
 #[cfg(test)]
