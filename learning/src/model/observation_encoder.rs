@@ -5,6 +5,7 @@
 
 use candle_core::{D, Result, Tensor};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
 
 use super::image_encoder::{ImageEncoder, ImageEncoderConfig, ImageTrunk};
 use super::scan_encoder::ScanEncoder;
@@ -147,9 +148,11 @@ impl ObservationEncoder {
         if inputs.len() != self.encoders.len() {
             candle_core::bail!("{} observation tensors for {} keys", inputs.len(), self.encoders.len())
         }
+        // The keys in parallel: a rollout's step encodes one image per camera, each of whose
+        // convolutions alone would keep one core busy.
         let features = self
             .encoders
-            .iter()
+            .par_iter()
             .zip(inputs)
             .map(|(encoder, x)| match encoder {
                 KeyEncoder::Image(e) => e.forward(x, train)?.relu(),
