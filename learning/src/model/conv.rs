@@ -282,35 +282,53 @@ pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
         }
         s
     };
-    // The reduction carries only the sums: its identity would otherwise allocate a whole scratch.
-    let sums = || (zeros(o * rows), zeros(o));
-    let sum = |(mut dw_t, mut db): (Vec<T>, Vec<T>), (dw_t2, db2): (Vec<T>, Vec<T>)| {
-        dw_t.iter_mut().zip(dw_t2).for_each(|(a, b)| *a += b);
-        db.iter_mut().zip(db2).for_each(|(a, b)| *a += b);
-        (dw_t, db)
-    };
-    let min_len = per_thread(images);
-    let mut dx = if need_dx { Some(zeros(x.len())) } else { None };
-    let (dw_t, db) = match dx.as_mut() {
-        Some(dx) => dx
-            .par_chunks_mut(d.image())
-            .enumerate()
-            .map(|(i, dx)| (i, Some(dx)))
-            .with_min_len(min_len)
-            .fold(scratch, step)
-            .map(|s| (s.dw_t, s.db))
-            .reduce(sums, sum),
-        None => (0..images)
-            .into_par_iter()
-            .map(|i| (i, None))
-            .with_min_len(min_len)
-            .fold(scratch, step)
-            .map(|s| (s.dw_t, s.db))
-            .reduce(sums, sum),
-    };
+    let dx_len = need_dx.then_some((x.len(), d.image()));
+    let (dx, (dw_t, db)) = parallel_backward(images, dx_len, scratch, step, |s| (s.dw_t, s.db));
     let mut dw = zeros(dw_t.len());
     transpose(&dw_t, rows, o, &mut dw);
     Gradients { x: dx, weight: dw, bias: db }
+}
+
+/// The weight- and bias-gradient sums of a backward.
+pub(crate) type GradientSums<T> = (Vec<T>, Vec<T>);
+
+/// The parallel part of both backwards: `step` over `tasks` tasks (images, or groups of them),
+/// each given its chunk of the input gradient when `dx` is `Some((length, chunk))`, one task run
+/// per thread with its scratch buffers from `scratch`. What `sums` takes out of each thread's
+/// scratch (the weight and bias gradients) is added up; the reduction carries only those, since
+/// an identity element would allocate a whole scratch. Returns the input gradient and the sums.
+pub(crate) fn parallel_backward<T: WithDType, S: Send>(
+    tasks: usize,
+    dx: Option<(usize, usize)>,
+    scratch: impl Fn() -> S + Sync + Send,
+    step: impl Fn(S, (usize, Option<&mut [T]>)) -> S + Sync + Send,
+    sums: impl Fn(S) -> GradientSums<T> + Sync + Send,
+) -> (Option<Vec<T>>, GradientSums<T>) {
+    let add = |(mut w, mut b): GradientSums<T>, (w2, b2): GradientSums<T>| {
+        w.iter_mut().zip(w2).for_each(|(a, b)| *a += b);
+        b.iter_mut().zip(b2).for_each(|(a, b)| *a += b);
+        (w, b)
+    };
+    let min_len = per_thread(tasks);
+    let mut dx = dx.map(|(length, chunk)| (vec![T::zero(); length], chunk));
+    let totals = match dx.as_mut() {
+        Some((dx, chunk)) => dx
+            .par_chunks_mut(*chunk)
+            .enumerate()
+            .map(|(k, dx)| (k, Some(dx)))
+            .with_min_len(min_len)
+            .fold(&scratch, &step)
+            .map(&sums)
+            .reduce_with(add),
+        None => (0..tasks)
+            .into_par_iter()
+            .map(|k| (k, None))
+            .with_min_len(min_len)
+            .fold(&scratch, &step)
+            .map(&sums)
+            .reduce_with(add),
+    };
+    (dx.map(|(dx, _)| dx), totals.unwrap_or_else(|| sums(scratch())))
 }
 
 /// The forward pass in the faster form: Winograd's for the light trunk's 4x4 stride-2 kernels

@@ -17,7 +17,7 @@
 use candle_core::WithDType;
 use rayon::prelude::*;
 
-use super::conv::{ConvGeometry, Dims, Gradients, per_thread};
+use super::conv::{ConvGeometry, Dims, Gradients, parallel_backward, per_thread};
 use super::cpu_buffers::{transpose, view, view_mut};
 
 /// Values per transformed tile (4 x 4).
@@ -465,8 +465,7 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
         transforms: TransformScratch::new(&t),
     };
     let step = |mut s: BackwardScratch<T>, (k, dx): (usize, Option<&mut [T]>)| {
-        let images_of = |k: usize| k * t.group..(k * t.group + t.group).min(images);
-        let group = images_of(k);
+        let group = k * t.group..(k * t.group + t.group).min(images);
         transformed_inputs(&x[group.start * d.image()..group.end * d.image()], &mut s.v, &mut s.transforms, &t, d);
         let outputs = group.start * out_len..group.end * out_len;
         transformed_output_gradients(&grad[outputs.clone()], relu_out.map(|y| &y[outputs]), &mut s, &t, d);
@@ -493,32 +492,8 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
         }
         s
     };
-    // The reduction carries only the sums: its identity would otherwise allocate a whole scratch.
-    let sums = || (zeros(XI * cp * o), zeros(o));
-    let sum = |(mut du, mut db): (Vec<T>, Vec<T>), (du2, db2): (Vec<T>, Vec<T>)| {
-        du.iter_mut().zip(du2).for_each(|(a, b)| *a += b);
-        db.iter_mut().zip(db2).for_each(|(a, b)| *a += b);
-        (du, db)
-    };
-    let min_len = per_thread(images.div_ceil(t.group));
-    let mut dx = if need_dx { Some(zeros(x.len())) } else { None };
-    let (du, db) = match dx.as_mut() {
-        Some(dx) => dx
-            .par_chunks_mut(t.group * d.image())
-            .enumerate()
-            .map(|(k, dx)| (k, Some(dx)))
-            .with_min_len(min_len)
-            .fold(scratch, step)
-            .map(|s| (s.du, s.db))
-            .reduce(sums, sum),
-        None => (0..images.div_ceil(t.group))
-            .into_par_iter()
-            .map(|k| (k, None))
-            .with_min_len(min_len)
-            .fold(scratch, step)
-            .map(|s| (s.du, s.db))
-            .reduce(sums, sum),
-    };
+    let dx_len = need_dx.then_some((x.len(), t.group * d.image()));
+    let (dx, (du, db)) = parallel_backward(images.div_ceil(t.group), dx_len, scratch, step, |s| (s.du, s.db));
     Gradients { x: dx, weight: weight_gradient(&du, d), bias: db }
 }
 
