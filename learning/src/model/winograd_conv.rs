@@ -1,4 +1,4 @@
-//! 4x4 stride-2 convolutions (the light image trunk's three) in Winograd's minimal-filtering form
+//! 4x4 stride-2 convolutions (the light image trunk's second and third) in Winograd's minimal-filtering form
 //! F(3x3, 2x2): 16 products for every 9 outputs where im2col + gemm needs 36, on the CPU.
 //!
 //! Why: the products of im2col + gemm were half of a training step, at the machine's best gemm
@@ -24,8 +24,8 @@ use super::cpu_buffers::{transpose, view, view_mut};
 const XI: usize = 16;
 /// Outputs per tile side.
 const TILE: usize = 3;
-/// Tiles per matrix product: enough columns for the products to run near their best speed, few
-/// enough that a group's buffers stay in the caches.
+/// Tiles per matrix product: enough columns for the products to run near their best speed (79
+/// GFLOP/s a core here); 64, 128 and 512 measured no faster.
 const TILES_PER_GROUP: usize = 256;
 
 /// Fewest input channels: with fewer (the RGB images' 3, 12 polyphase channels) the products are
