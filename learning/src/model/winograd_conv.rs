@@ -1,5 +1,6 @@
-//! 4x4 stride-2 convolutions (the light image trunk's second and third) in Winograd's minimal-filtering form
-//! F(3x3, 2x2): 16 products for every 9 outputs where im2col + gemm needs 36, on the CPU.
+//! 4x4 stride-2 convolutions (the light image trunk's second and third) in Winograd's
+//! minimal-filtering form F(3x3, 2x2): 16 products for every 9 outputs where im2col + gemm needs
+//! 36, on the CPU.
 //!
 //! Why: the products of im2col + gemm were half of a training step, at the machine's best gemm
 //! speed, so the goal (1.5x robomimic) needs fewer multiplications, not faster ones.
