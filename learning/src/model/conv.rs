@@ -18,7 +18,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, W
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_slices};
+use super::cpu_buffers::{contiguous, lane_sum, transpose, view, view_mut, with_slices};
 use super::winograd_conv;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
@@ -266,7 +266,7 @@ pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
             None => s.grad.copy_from_slice(out_grad),
         }
         for (b, channel) in s.db.iter_mut().zip(s.grad.chunks_exact(plane)) {
-            *b += channel.iter().fold(T::zero(), |acc, &v| acc + v);
+            *b += lane_sum(channel);
         }
         im2col(&x[i * d.image()..(i + 1) * d.image()], &mut s.cols, g, d);
         transpose(&s.grad, o, plane, &mut s.grad_t);

@@ -61,3 +61,17 @@ pub(crate) fn transpose<T: Copy>(data: &[T], rows: usize, cols: usize, out: &mut
         }
     }
 }
+
+/// The sum of `values` in eight interleaved partial sums, which the compiler vectorises (a fold
+/// in order cannot be: it took a fifth of the first layer's backward as the bias gradient).
+pub(crate) fn lane_sum<T: WithDType>(values: &[T]) -> T {
+    let mut lanes = [T::zero(); 8];
+    let chunks = values.chunks_exact(8);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (lane, &v) in lanes.iter_mut().zip(chunk) {
+            *lane += v;
+        }
+    }
+    lanes.iter().chain(rest).fold(T::zero(), |acc, &v| acc + v)
+}

@@ -19,7 +19,7 @@ use candle_core::WithDType;
 use rayon::prelude::*;
 
 use super::conv::{ConvGeometry, Dims, Gradients, parallel_backward, per_thread};
-use super::cpu_buffers::{transpose, view, view_mut};
+use super::cpu_buffers::{lane_sum, transpose, view, view_mut};
 
 /// Values per transformed tile (4 x 4).
 const XI: usize = 16;
@@ -342,7 +342,6 @@ fn transformed_output_gradients<T: WithDType>(
                     let y = TILE * ty + r;
                     let dy = &dy[y * ow..(y + 1) * ow];
                     let y_out = y_out.map(|out| &out[y * ow..(y + 1) * ow]);
-                    let mut sum = T::zero();
                     // Column 3 tx + c of the row is entry c of tile tx.
                     for c in 0..TILE {
                         let tiles = &mut s.tile_rows[(TILE * r + c) * run + i * tw..][..tw];
@@ -353,20 +352,19 @@ fn transformed_output_gradients<T: WithDType>(
                                     tiles.iter_mut().zip(values).zip(out.iter().skip(c).step_by(TILE))
                                 {
                                     *tile = if y > T::zero() { g } else { T::zero() };
-                                    sum += *tile;
                                 }
                             }
                             None => {
                                 for (tile, &g) in tiles.iter_mut().zip(values) {
                                     *tile = g;
-                                    sum += g;
                                 }
                             }
                         }
                     }
-                    s.db[oc] += sum;
                 }
             }
+            // The row of tiles holds every output gradient of the row once (the rest is zero).
+            s.db[oc] += lane_sum(&s.tile_rows);
             let partial = &mut s.transforms.partial;
             for r in 0..TILE {
                 let at = |c: usize| &s.tile_rows[(TILE * r + c) * run..][..run];
