@@ -75,3 +75,17 @@ pub(crate) fn lane_sum<T: WithDType>(values: &[T]) -> T {
     }
     lanes.iter().chain(rest).fold(T::zero(), |acc, &v| acc + v)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lane_sums_equal_the_plain_sum_for_every_length_and_remainder() {
+        for n in [0, 1, 7, 8, 9, 16, 23, 100] {
+            // Integers in f64: every order of summation gives the exact same value.
+            let values: Vec<f64> = (0..n).map(|i| (i as f64) * 3.0 - 40.0).collect();
+            assert_eq!(lane_sum(&values), values.iter().sum::<f64>(), "{n} values");
+        }
+    }
+}
