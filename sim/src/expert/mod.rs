@@ -136,6 +136,7 @@ impl Expert {
                     tracing::debug!(
                         step = env.step_count(),
                         skill = self.index,
+                        kind = skill.kind(),
                         took = self.state.steps,
                         ?base,
                         "skill done"

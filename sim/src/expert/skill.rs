@@ -93,6 +93,25 @@ pub enum Skill {
     },
 }
 
+impl Skill {
+    /// The skill's kind, for logs.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Skill::Tuck => "tuck",
+            Skill::Navigate { .. } => "navigate",
+            Skill::Approach { .. } => "approach",
+            Skill::Drive { .. } => "drive",
+            Skill::Hand { .. } => "hand",
+            Skill::Articulate { .. } => "articulate",
+            Skill::Grip { close: true, .. } => "close",
+            Skill::Grip { close: false, .. } => "open",
+            Skill::Wait { .. } => "wait",
+            Skill::WaitUntil { .. } => "wait-until",
+            Skill::Check { .. } => "check",
+        }
+    }
+}
+
 /// What a skill does this step.
 pub enum Progress {
     /// Send this action.
