@@ -53,6 +53,38 @@ pub fn detection_counts(scores: &[EpisodeScore], signal: ErrorSignal, threshold:
     DetectionCounts::tally(scores.iter().map(|s| (s.first_above(signal, threshold).is_some(), s.success)))
 }
 
+/// How well a rollout's largest `signal` tells its failure, threshold-free: the area under the
+/// ROC curve of that largest value as a predictor of failure, the probability that a failed
+/// rollout's is above a successful one's (ties count half; 0.5 is chance). `None` unless both
+/// outcomes occur and the signal was recorded. It says whether any psi can give both precision
+/// and recall.
+pub fn failure_auroc(scores: &[EpisodeScore], signal: ErrorSignal) -> Option<f64> {
+    if scores.iter().all(|s| s.values(signal).is_empty()) {
+        return None;
+    }
+    let largest =
+        |success: bool| -> Vec<f64> { scores.iter().filter(|s| s.success == success).map(|s| s.max(signal)).collect() };
+    let (failed, succeeded) = (largest(false), largest(true));
+    if failed.is_empty() || succeeded.is_empty() {
+        return None;
+    }
+    let wins: f64 = failed
+        .iter()
+        .flat_map(|f| {
+            succeeded.iter().map(move |s| {
+                if f > s {
+                    1.0
+                } else if f == s {
+                    0.5
+                } else {
+                    0.0
+                }
+            })
+        })
+        .sum();
+    Some(wins / (failed.len() * succeeded.len()) as f64)
+}
+
 /// Scores every episode of `cache` (which holds the detector's image keys), `batch` pairs at a
 /// time.
 pub fn score_episodes(detector: &Cvae, cache: &DatasetCache, batch: usize) -> anyhow::Result<Vec<EpisodeScore>> {
@@ -99,4 +131,46 @@ pub fn score_episodes(detector: &Cvae, cache: &DatasetCache, batch: usize) -> an
         scores.push(EpisodeScore { file: episode.file.clone(), success: episode.success, signals });
     }
     Ok(scores)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(success: bool, errors: &[f64]) -> EpisodeScore {
+        let signals = errors
+            .iter()
+            .enumerate()
+            .map(|(t, &e)| StepSignals {
+                step: t as u32 + 11,
+                reconstruction: e,
+                kl: 0.0,
+                variance_mean: 0.0,
+                variance_max: 0.0,
+                policy_nll: None,
+            })
+            .collect();
+        EpisodeScore { file: format!("{success}-{errors:?}"), success, signals }
+    }
+
+    #[test]
+    fn auroc_is_the_share_of_failure_success_pairs_ordered_by_the_largest_error() {
+        let r = ErrorSignal::Reconstruction;
+        // Failures peak at 0.09 and 0.05, successes at 0.04 and 0.06: of the four pairs the
+        // failure is above in three (0.09 > both, 0.05 > 0.04).
+        let scores = [
+            episode(false, &[0.01, 0.09]),
+            episode(false, &[0.05]),
+            episode(true, &[0.04]),
+            episode(true, &[0.06, 0.0]),
+        ];
+        assert_eq!(failure_auroc(&scores, r), Some(0.75));
+        // Separated, reversed and tied.
+        assert_eq!(failure_auroc(&[episode(false, &[0.2]), episode(true, &[0.1])], r), Some(1.0));
+        assert_eq!(failure_auroc(&[episode(false, &[0.1]), episode(true, &[0.2])], r), Some(0.0));
+        assert_eq!(failure_auroc(&[episode(false, &[0.1]), episode(true, &[0.1])], r), Some(0.5));
+        // One outcome only, or a signal not recorded: nothing to tell apart.
+        assert_eq!(failure_auroc(&[episode(true, &[0.1]), episode(true, &[0.2])], r), None);
+        assert_eq!(failure_auroc(&scores, ErrorSignal::PolicyNll), None);
+    }
 }

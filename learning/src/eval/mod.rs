@@ -13,7 +13,7 @@ pub use counterfactual::{
     DetectionCounts, DetectionEvaluation, DetectionReport, SeedOutcome, compare_signals, evaluate_detection,
     first_firing,
 };
-pub use episode_scores::{EpisodeScore, detection_counts, score_episodes};
+pub use episode_scores::{EpisodeScore, detection_counts, failure_auroc, score_episodes};
 pub use grasp_debounce::GraspDebounce;
 pub use intervention::{ErrorSignal, InterventionConfig, Supervisor, Verdict};
 pub use open_loop::{OpenLoopScore, WORST_STEPS, score_open_loop};

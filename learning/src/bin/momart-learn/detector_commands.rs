@@ -9,7 +9,7 @@ use anyhow::Context as _;
 use momart_learning::data::{CacheSelection, DatasetCache, build_cache};
 use momart_learning::eval::{
     DetectionEvaluation, EpisodeScore, ErrorSignal, InterventionConfig, RolloutSettings, default_jobs,
-    detection_counts, evaluate_detection, score_episodes,
+    detection_counts, evaluate_detection, failure_auroc, score_episodes,
 };
 use momart_learning::train::{
     DetectorEpochMetrics, DetectorTrainConfig, TrainProgress, open_checkpoint, open_detector, train_detector,
@@ -310,4 +310,12 @@ fn print_threshold_sweep(scores: &[EpisodeScore], threshold: f64) {
         let fired = c.true_positives + c.false_positives;
         println!("| {psi:.4} | {fired} | {} | {} |", percent(c.precision()), percent(c.recall()));
     }
+    let auroc: Vec<String> = ErrorSignal::ALL
+        .iter()
+        .filter_map(|&signal| Some(format!("{} {:.3}", signal.name(), failure_auroc(scores, signal)?)))
+        .collect();
+    println!(
+        "area under the ROC curve of a rollout's largest signal as a predictor of its failure (0.5 is chance): {}",
+        auroc.join(", ")
+    );
 }
