@@ -304,7 +304,8 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
         ErrorSignal, InterventionConfig, ModeChoice, RolloutSettings, Verdict, evaluate_detection, score_episodes,
     };
     use momart_learning::model::{
-        CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput, Policy, PolicyConfig,
+        BinaryActions, CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput,
+        Policy, PolicyConfig,
     };
     use momart_learning::train::{epoch_dir, open_detector};
     let tmp = tempfile::tempdir().expect("tmp");
@@ -389,6 +390,7 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
         core: CoreConfig::Mlp,
         actor: vec![8],
         gmm: GmmConfig { modes: 2, ..GmmConfig::default() },
+        binary_actions: BinaryActions::Bernoulli,
     };
     let params = Parameters::seeded(7, DType::F32, &Device::Cpu);
     let policy = Policy::new(&policy_config, params.var_builder()).expect("policy");

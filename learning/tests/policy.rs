@@ -7,8 +7,9 @@ mod common;
 use candle_core::{DType, Device, Tensor, Var};
 use common::{check_gradients, max_abs_diff, values};
 use momart_learning::model::{
-    Conv, ConvGeometry, CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput,
-    Parameters, Policy, PolicyConfig, ResNet18, TierConfig, TieredRnn, TieredRnnConfig,
+    ActionDistribution, BinaryActions, Conv, ConvGeometry, CoreConfig, GmmConfig, ImageTrunk, InputKind,
+    ObservationEncoderConfig, ObservationInput, Parameters, Policy, PolicyConfig, ResNet18, TierConfig, TieredRnn,
+    TieredRnnConfig,
 };
 
 #[test]
@@ -144,7 +145,7 @@ fn a_slow_tier_updates_only_on_its_period_and_feeds_the_fast_tier() {
 }
 
 /// A tiny policy over a small RGB image, a scan and proprioception.
-fn tiny_policy(core: CoreConfig) -> PolicyConfig {
+fn tiny_policy(core: CoreConfig, binary_actions: BinaryActions) -> PolicyConfig {
     let inputs = vec![
         ObservationInput { name: "rgb".into(), kind: InputKind::Image { height: 8, width: 10, channels: 3 } },
         ObservationInput {
@@ -165,6 +166,7 @@ fn tiny_policy(core: CoreConfig) -> PolicyConfig {
         core,
         actor: vec![6],
         gmm: GmmConfig { modes: 2, action_dim: 3, min_std: 0.01, low_noise_std: 1e-4 },
+        binary_actions,
     }
 }
 
@@ -181,9 +183,12 @@ fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
             z_dim: 2,
         }),
     ];
-    for core in cores {
+    let heads = cores.iter().map(|c| (c.clone(), BinaryActions::InMixture));
+    for (core, binary) in
+        heads.chain([(CoreConfig::Rnn { hidden: 4, layers: 1, horizon: 50 }, BinaryActions::Bernoulli)])
+    {
         let params = Parameters::seeded(5, DType::F64, &Device::Cpu);
-        let policy = Policy::new(&tiny_policy(core.clone()), params.var_builder()).expect("policy");
+        let policy = Policy::new(&tiny_policy(core.clone(), binary), params.var_builder()).expect("policy");
         let (batch, steps) = (2, 3);
         let n = batch * steps;
         let inputs = vec![
@@ -191,7 +196,15 @@ fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
             Tensor::randn(0f64, 1.0, (n, 32), &Device::Cpu).expect("scan"),
             Tensor::randn(0f64, 1.0, (n, 3), &Device::Cpu).expect("proprio"),
         ];
-        let actions = Tensor::rand(-0.9f64, 0.9, (batch, steps, 3), &Device::Cpu).expect("actions");
+        // The binary entries are read by their sign: ±1 as the recorded ones, away from 0.
+        let actions = Tensor::new(
+            &[
+                [[0.3f64, 1.0, -1.0], [-0.5, 1.0, 1.0], [0.8, -1.0, -1.0]],
+                [[0.1, -1.0, 1.0], [-0.9, 1.0, -1.0], [0.4, 1.0, 1.0]],
+            ],
+            &Device::Cpu,
+        )
+        .expect("actions");
         let vars = params.vars();
         assert!(vars.len() > 10, "{core:?}: {} variables", vars.len());
         check_gradients(&vars, 3, || policy.loss(&inputs, &actions, true).expect("loss"));
@@ -200,17 +213,53 @@ fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
 
 #[test]
 fn low_noise_actions_come_from_a_sampled_component_or_the_heaviest() {
-    use momart_learning::model::{Gmm, most_likely_mode, sample_low_noise};
+    use momart_learning::model::Gmm;
     use rand::SeedableRng as _;
     // Two components that disagree on the sign of the second entry, weighted 0.7 / 0.3.
     let means = Tensor::new(&[[[0.1f32, 0.6], [0.1, -0.6]]], &Device::Cpu).expect("means");
     let scales = Tensor::new(&[[[0.5f32, 0.5], [0.5, 0.5]]], &Device::Cpu).expect("scales");
     let logits = Tensor::new(&[[0.7f32.ln(), 0.3f32.ln()]], &Device::Cpu).expect("logits");
-    let gmm = Gmm { means, scales, logits };
-    assert_eq!(most_likely_mode(&gmm).expect("mode"), vec![0.1, 0.6]);
+    let distribution = ActionDistribution { gmm: Gmm { means, scales, logits }, binary_logits: None };
+    assert_eq!(distribution.most_likely().expect("mode"), vec![0.1, 0.6]);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let draws: Vec<Vec<f32>> = (0..2000).map(|_| sample_low_noise(&gmm, 1e-4, &mut rng).expect("draw")).collect();
+    let draws: Vec<Vec<f32>> =
+        (0..2000).map(|_| distribution.sample_low_noise(1e-4, &mut rng).expect("draw")).collect();
     let negative = draws.iter().filter(|a| a[1] < 0.0).count() as f64 / draws.len() as f64;
     assert!((negative - 0.3).abs() < 0.04, "the lighter component is drawn {negative:.3} of the time");
     assert!(draws.iter().all(|a| (a[0] - 0.1).abs() < 1e-3 && (a[1].abs() - 0.6).abs() < 1e-3), "low noise");
+}
+
+#[test]
+fn bernoulli_binary_entries_add_their_log_likelihood_and_are_decoded_by_their_mode() {
+    use momart_learning::model::Gmm;
+    use rand::SeedableRng as _;
+    // One continuous entry from a two-component mixture; grasp at logit 1.5 (p = 0.82), reset at
+    // -0.2 (p = 0.45), so every decoded action closes the gripper and does not reset.
+    let means = Tensor::new(&[[[0.2f64], [-0.4]]], &Device::Cpu).expect("means");
+    let scales = Tensor::new(&[[[0.3f64], [0.1]]], &Device::Cpu).expect("scales");
+    let logits = Tensor::new(&[[0.25f64.ln(), 0.75f64.ln()]], &Device::Cpu).expect("logits");
+    let gmm = Gmm { means, scales, logits };
+    let binary = Tensor::new(&[[1.5f64, -0.2]], &Device::Cpu).expect("binary");
+    let distribution = ActionDistribution { gmm: gmm.clone(), binary_logits: Some(binary) };
+    let normal =
+        |x: f64, m: f64, s: f64| (-0.5 * ((x - m) / s).powi(2)).exp() / (s * (2.0 * std::f64::consts::PI).sqrt());
+    let sigmoid = |l: f64| 1.0 / (1.0 + (-l).exp());
+    for (action, grasp_p, reset_p) in
+        [([0.1, 1.0, -1.0], sigmoid(1.5), 1.0 - sigmoid(-0.2)), ([-0.3, -1.0, 1.0], 1.0 - sigmoid(1.5), sigmoid(-0.2))]
+    {
+        let expected = (0.25 * normal(action[0], 0.2, 0.3) + 0.75 * normal(action[0], -0.4, 0.1)).ln()
+            + grasp_p.ln()
+            + reset_p.ln();
+        let taken = Tensor::new(&[action], &Device::Cpu).expect("action");
+        let got = distribution.log_prob(&taken).expect("log prob").to_vec1::<f64>().expect("values")[0];
+        assert!((got - expected).abs() < 1e-9, "{action:?}: {got} against {expected}");
+    }
+    assert_eq!(distribution.most_likely().expect("mode"), vec![-0.4, 1.0, -1.0]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    for _ in 0..200 {
+        let a = distribution.sample_low_noise(1e-4, &mut rng).expect("draw");
+        assert_eq!((a.len(), a[1], a[2]), (3, 1.0, -1.0), "the binary entries at their mode: {a:?}");
+    }
+    let p = distribution.binary_probabilities().expect("p").expect("some");
+    assert!((f64::from(p[0]) - sigmoid(1.5)).abs() < 1e-6 && (f64::from(p[1]) - sigmoid(-0.2)).abs() < 1e-6);
 }

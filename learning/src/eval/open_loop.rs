@@ -8,7 +8,7 @@ use momart_sim::ACTION_DIM;
 use momart_sim::dataset::KeyValues;
 
 use crate::data::{Batch, DatasetCache, key_values};
-use crate::model::{Crop, Policy, most_likely_component, observation_tensors};
+use crate::model::{Crop, Policy, observation_tensors};
 
 /// One episode's open-loop fit.
 #[derive(Clone, Debug, PartialEq)]
@@ -59,15 +59,14 @@ pub fn score_open_loop(
             let step = Batch { batch: 1, seq_len: 1, keys: values };
             let inputs = observation_tensors(config, 1, |k| step.get(k), Crop::Centre, &Device::Cpu)?;
             let Some(KeyValues::F32(recorded)) = step.get("actions") else { anyhow::bail!("the cache has no actions") };
-            let gmm = policy.step_gmm(&inputs, &mut state)?;
+            let distribution = policy.step_distribution(&inputs, &mut state)?;
             let taken = Tensor::from_slice(recorded, (1, recorded.len()), &Device::Cpu)?;
-            let step_nll = -f64::from(gmm.log_prob(&taken)?.to_vec1::<f32>()?[0]);
+            let step_nll = -f64::from(distribution.log_prob(&taken)?.to_vec1::<f32>()?[0]);
             nll += step_nll;
             per_step.push((t, step_nll));
-            let weights: Vec<f32> = candle_nn::ops::softmax(&gmm.logits.i(0)?, 0)?.to_vec1()?;
-            let mode = most_likely_component(&gmm)?;
-            weight += f64::from(weights[mode]);
-            let mean: Vec<f32> = gmm.means.i((0, mode))?.to_vec1()?;
+            let weights: Vec<f32> = candle_nn::ops::softmax(&distribution.gmm.logits.i(0)?, 0)?.to_vec1()?;
+            weight += f64::from(weights[distribution.most_likely_component()?]);
+            let mean = distribution.most_likely()?;
             for (err, (m, r)) in error.iter_mut().zip(mean.iter().zip(recorded)) {
                 *err += f64::from((m - r).abs());
             }

@@ -18,9 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use super::grasp_debounce::GraspDebounce;
 use super::intervention::{Supervisor, Verdict};
 use super::supervised_rollout::{DetectorWatch, Intervention, StateHistory, StepSignals};
-use crate::model::{
-    Crop, Cvae, InputKind, Policy, detector_states, most_likely_mode, observation_tensors, sample_low_noise,
-};
+use crate::model::{Crop, Cvae, InputKind, Policy, detector_states, observation_tensors};
 
 /// Where and how long to roll out.
 #[derive(Clone, Debug, PartialEq)]
@@ -200,15 +198,17 @@ pub fn rollout(
             Mode::Policy { recovered } => {
                 let start = Instant::now();
                 let inputs = observation_tensors(config, 1, find, Crop::Centre, &Device::Cpu)?;
-                let gmm = policy.step_gmm(&inputs, &mut state)?;
+                let distribution = policy.step_distribution(&inputs, &mut state)?;
                 let action = match settings.mode {
-                    ModeChoice::Sampled => sample_low_noise(&gmm, policy.config().gmm.low_noise_std, &mut rng)?,
-                    ModeChoice::MostLikely => most_likely_mode(&gmm)?,
+                    ModeChoice::Sampled => {
+                        distribution.sample_low_noise(policy.config().gmm.low_noise_std, &mut rng)?
+                    }
+                    ModeChoice::MostLikely => distribution.most_likely()?,
                 };
                 policy_time += start.elapsed().as_secs_f64();
                 if let Some(s) = &mut step_signals {
                     let taken = Tensor::from_slice(&action, (1, action.len()), &Device::Cpu)?;
-                    s.policy_nll = Some(-f64::from(gmm.log_prob(&taken)?.to_vec1::<f32>()?[0]));
+                    s.policy_nll = Some(-f64::from(distribution.log_prob(&taken)?.to_vec1::<f32>()?[0]));
                 }
                 if let (Some(sup), Some(s)) = (&mut supervisor, &step_signals) {
                     let value = s.value(sup.config().signal).unwrap_or(f64::NAN);

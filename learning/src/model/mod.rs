@@ -1,6 +1,7 @@
 //! The networks, in candle: encoders per observation key, the recurrent cores, the GMM action
-//! head, the policies built from them, and the cVAE error detector.
+//! head and the binary entries' Bernoulli heads, the policies built from them, and the cVAE error detector.
 
+mod action_distribution;
 mod conv;
 mod cpu_buffers;
 mod cvae;
@@ -20,6 +21,7 @@ mod scan_encoder;
 mod tiered_rnn;
 mod winograd_conv;
 
+pub use action_distribution::{ActionDistribution, BINARY_ENTRIES, BinaryActions};
 pub use conv::{Conv, ConvGeometry};
 pub(crate) use cpu_buffers::with_slices;
 pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorNetworkConfig, DetectorSignals};
@@ -31,9 +33,7 @@ pub use mlp::Mlp;
 pub use observation_encoder::{InputKind, ObservationEncoder, ObservationEncoderConfig, ObservationInput};
 pub use observation_tensors::{Crop, MIN_STD, observation_tensors};
 pub use parameters::Parameters;
-pub use policy::{
-    CoreConfig, Policy, PolicyConfig, PolicyState, most_likely_component, most_likely_mode, sample_low_noise,
-};
+pub use policy::{CoreConfig, Policy, PolicyConfig, PolicyState};
 pub use recurrent::{LstmStates, StackedLstm};
 pub use resnet18::{RESNET18_CHANNELS, ResNet18};
 pub use scan_encoder::ScanEncoder;

@@ -1,14 +1,14 @@
 //! The policies: observation encoder → core (none for BC, a 2-layer LSTM for BC-RNN, tiers for
-//! BC-TieredRNN) → actor MLP → GMM action head. Trained on windows from the zero state; rolled
-//! out step by step with the recurrent state carried and reset every horizon.
+//! BC-TieredRNN) → actor MLP → GMM action head (and, optionally, Bernoulli heads for the binary
+//! entries). Trained on windows from the zero state; rolled out step by step with the recurrent
+//! state carried and reset every horizon.
 
-use candle_core::{D, IndexOp as _, Result, Tensor};
-use candle_nn::VarBuilder;
-use rand::Rng as _;
+use candle_core::{D, Result, Tensor};
+use candle_nn::{Linear, Module as _, VarBuilder, linear};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution as _, StandardNormal};
 
-use super::gmm::{Gmm, GmmConfig, GmmHead};
+use super::action_distribution::{ActionDistribution, BINARY_ENTRIES, BinaryActions};
+use super::gmm::{GmmConfig, GmmHead};
 use super::mlp::Mlp;
 use super::observation_encoder::{ObservationEncoder, ObservationEncoderConfig};
 use super::recurrent::{LstmStates, StackedLstm};
@@ -42,8 +42,12 @@ pub struct PolicyConfig {
     pub core: CoreConfig,
     /// Actor MLP widths (paper: 300, 400).
     pub actor: Vec<usize>,
-    /// The action head.
+    /// The action head; its `action_dim` is the whole action's.
     pub gmm: GmmConfig,
+    /// How `grasp` and `reset` are modelled (absent in configs older than the choice: in the
+    /// mixture).
+    #[serde(default)]
+    pub binary_actions: BinaryActions,
 }
 
 #[derive(Clone, Debug)]
@@ -77,10 +81,12 @@ pub struct Policy {
     core: Core,
     actor: Mlp,
     head: GmmHead,
+    binary: Option<Linear>,
 }
 
 impl Policy {
-    /// A policy with weights under `vb` (`encoder`, `core`, `actor`, `gmm`).
+    /// A policy with weights under `vb` (`encoder`, `core`, `actor`, `gmm`, and `binary` with
+    /// Bernoulli binary entries).
     pub fn new(config: &PolicyConfig, vb: VarBuilder<'_>) -> Result<Self> {
         let encoder = ObservationEncoder::new(&config.observations, vb.pp("encoder"))?;
         let features = encoder.out_dim();
@@ -97,8 +103,21 @@ impl Policy {
             }
         };
         let actor = Mlp::new(core_dim, &config.actor, vb.pp("actor"))?;
-        let head = GmmHead::new(actor.out_dim(), config.gmm, vb.pp("gmm"))?;
-        Ok(Self { config: config.clone(), encoder, core, actor, head })
+        let (gmm, binary) = match config.binary_actions {
+            BinaryActions::InMixture => (config.gmm, None),
+            BinaryActions::Bernoulli => {
+                if config.gmm.action_dim <= BINARY_ENTRIES {
+                    candle_core::bail!(
+                        "an action of {} entries has no continuous ones besides the {BINARY_ENTRIES} binary",
+                        config.gmm.action_dim
+                    );
+                }
+                let continuous = GmmConfig { action_dim: config.gmm.action_dim - BINARY_ENTRIES, ..config.gmm };
+                (continuous, Some(linear(actor.out_dim(), BINARY_ENTRIES, vb.pp("binary"))?))
+            }
+        };
+        let head = GmmHead::new(actor.out_dim(), gmm, vb.pp("gmm"))?;
+        Ok(Self { config: config.clone(), encoder, core, actor, head, binary })
     }
 
     /// Its shape.
@@ -106,9 +125,15 @@ impl Policy {
         &self.config
     }
 
-    /// The action mixture over windows: `inputs` hold `batch * steps` samples (window-major),
-    /// the mixture is `[batch, steps, ...]`.
-    pub fn window_gmm(&self, inputs: &[Tensor], batch: usize, steps: usize, train: bool) -> Result<Gmm> {
+    /// The action distribution over windows: `inputs` hold `batch * steps` samples
+    /// (window-major), the distribution is `[batch, steps, ...]`.
+    pub fn window_distribution(
+        &self,
+        inputs: &[Tensor],
+        batch: usize,
+        steps: usize,
+        train: bool,
+    ) -> Result<ActionDistribution> {
         let features = self.encoder.forward(inputs, train)?;
         let features = features.reshape((batch, steps, features.dim(D::Minus1)?))?;
         let core = match &self.core {
@@ -116,14 +141,20 @@ impl Policy {
             Core::Rnn { lstm, .. } => lstm.forward_window(&features)?,
             Core::Tiered(tiered) => tiered.forward_seq(&features)?,
         };
-        self.head.forward(&self.actor.forward(&core)?)
+        self.head_forward(&core)
+    }
+
+    fn head_forward(&self, core: &Tensor) -> Result<ActionDistribution> {
+        let actor = self.actor.forward(core)?;
+        let binary_logits = self.binary.as_ref().map(|b| b.forward(&actor)).transpose()?;
+        Ok(ActionDistribution { gmm: self.head.forward(&actor)?, binary_logits })
     }
 
     /// The training loss: the mean negative log-likelihood of `actions` `[batch, steps,
     /// action_dim]` over every step of every window.
     pub fn loss(&self, inputs: &[Tensor], actions: &Tensor, train: bool) -> Result<Tensor> {
         let (batch, steps, _) = actions.dims3()?;
-        self.window_gmm(inputs, batch, steps, train)?.nll(actions)
+        self.window_distribution(inputs, batch, steps, train)?.nll(actions)
     }
 
     /// The state a rollout starts from.
@@ -135,8 +166,8 @@ impl Policy {
         })
     }
 
-    /// The action mixture for one step (`inputs` of one sample), advancing `state`.
-    pub fn step_gmm(&self, inputs: &[Tensor], state: &mut PolicyState) -> Result<Gmm> {
+    /// The action distribution for one step (`inputs` of one sample), advancing `state`.
+    pub fn step_distribution(&self, inputs: &[Tensor], state: &mut PolicyState) -> Result<ActionDistribution> {
         let features = self.encoder.forward(inputs, false)?;
         let core = match (&self.core, state) {
             (Core::Mlp, PolicyState::Stateless) => features,
@@ -153,49 +184,12 @@ impl Policy {
             (Core::Tiered(tiered), PolicyState::Tiered(s)) => tiered.step(&features, s, true)?,
             _ => candle_core::bail!("the rollout state is not this policy's"),
         };
-        self.head.forward(&self.actor.forward(&core)?)
+        self.head_forward(&core)
     }
 
-    /// One rollout step: an action drawn from the low-noise mixture (robomimic's evaluation: the
-    /// mode sampled from the weights, every scale set to the low-noise one).
+    /// One rollout step: an action drawn from the low-noise distribution
+    /// ([`ActionDistribution::sample_low_noise`]).
     pub fn act(&self, inputs: &[Tensor], state: &mut PolicyState, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
-        let gmm = self.step_gmm(inputs, state)?;
-        sample_low_noise(&gmm, self.config.gmm.low_noise_std, rng)
+        self.step_distribution(inputs, state)?.sample_low_noise(self.config.gmm.low_noise_std, rng)
     }
-}
-
-/// The heaviest component of the first mixture of `gmm` (`[1, modes, action_dim]`), the first
-/// of equals.
-pub fn most_likely_component(gmm: &Gmm) -> Result<usize> {
-    let logits: Vec<f32> = gmm.logits.i(0)?.to_vec1()?;
-    Ok(logits.iter().enumerate().fold(0, |best, (k, l)| if *l > logits[best] { k } else { best }))
-}
-
-/// The mean of the heaviest component of the first mixture of `gmm`.
-pub fn most_likely_mode(gmm: &Gmm) -> Result<Vec<f32>> {
-    gmm.means.i((0, most_likely_component(gmm)?))?.to_vec1()
-}
-
-/// One draw from the first mixture of `gmm` (`[1, modes, action_dim]`) with every scale `std`.
-pub fn sample_low_noise(gmm: &Gmm, std: f64, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
-    let weights: Vec<f64> =
-        candle_nn::ops::softmax(&gmm.logits.i(0)?.to_dtype(candle_core::DType::F64)?, D::Minus1)?.to_vec1()?;
-    let u: f64 = rng.random();
-    let mut mode = weights.len() - 1;
-    let mut acc = 0.0;
-    for (k, w) in weights.iter().enumerate() {
-        acc += w;
-        if u < acc {
-            mode = k;
-            break;
-        }
-    }
-    let means: Vec<f64> = gmm.means.i((0, mode))?.to_dtype(candle_core::DType::F64)?.to_vec1()?;
-    Ok(means
-        .into_iter()
-        .map(|m| {
-            let noise: f64 = StandardNormal.sample(rng);
-            (m + std * noise) as f32
-        })
-        .collect())
 }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::eval::ModeChoice;
-use crate::model::{CoreConfig, ImageTrunk, TierConfig, TieredRnnConfig};
+use crate::model::{BinaryActions, CoreConfig, ImageTrunk, TierConfig, TieredRnnConfig};
 use momart_sim::Layout;
 
 /// Which policy.
@@ -113,6 +113,10 @@ pub struct ModelConfig {
     pub gmm_min_std: f64,
     /// The scale of every component at low-noise evaluation.
     pub gmm_low_noise_std: f64,
+    /// `grasp` and `reset`: `in-mixture` (robomimic) or `bernoulli` (heads of their own,
+    /// decoded by their mode; docs/learning.md).
+    #[serde(default)]
+    pub binary_actions: BinaryActions,
 }
 
 /// The optimiser and the length of training.
@@ -241,6 +245,7 @@ impl TrainConfig {
                 gmm_modes: 5,
                 gmm_min_std: 0.01,
                 gmm_low_noise_std: 1e-4,
+                binary_actions: BinaryActions::InMixture,
             },
             optim: OptimConfig {
                 lr: 1e-4,

@@ -151,6 +151,7 @@ pub fn policy_config(config: &TrainConfig, cache: &DatasetCache) -> anyhow::Resu
         core: config.core(),
         actor: m.actor.clone(),
         gmm: GmmConfig { modes: m.gmm_modes, action_dim, min_std: m.gmm_min_std, low_noise_std: m.gmm_low_noise_std },
+        binary_actions: m.binary_actions,
     })
 }
 
