@@ -230,11 +230,11 @@ fn low_noise_actions_come_from_a_sampled_component_or_the_heaviest() {
 }
 
 #[test]
-fn bernoulli_binary_entries_add_their_log_likelihood_and_are_decoded_by_their_mode() {
+fn bernoulli_binary_entries_add_their_log_likelihood_and_are_drawn_from_their_probabilities() {
     use momart_learning::model::Gmm;
     use rand::SeedableRng as _;
     // One continuous entry from a two-component mixture; grasp at logit 1.5 (p = 0.82), reset at
-    // -0.2 (p = 0.45), so every decoded action closes the gripper and does not reset.
+    // -0.2 (p = 0.45): the most likely action closes the gripper and does not reset.
     let means = Tensor::new(&[[[0.2f64], [-0.4]]], &Device::Cpu).expect("means");
     let scales = Tensor::new(&[[[0.3f64], [0.1]]], &Device::Cpu).expect("scales");
     let logits = Tensor::new(&[[0.25f64.ln(), 0.75f64.ln()]], &Device::Cpu).expect("logits");
@@ -256,9 +256,12 @@ fn bernoulli_binary_entries_add_their_log_likelihood_and_are_decoded_by_their_mo
     }
     assert_eq!(distribution.most_likely().expect("mode"), vec![-0.4, 1.0, -1.0]);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-    for _ in 0..200 {
-        let a = distribution.sample_low_noise(1e-4, &mut rng).expect("draw");
-        assert_eq!((a.len(), a[1], a[2]), (3, 1.0, -1.0), "the binary entries at their mode: {a:?}");
+    let draws: Vec<Vec<f32>> =
+        (0..4000).map(|_| distribution.sample_low_noise(1e-4, &mut rng).expect("draw")).collect();
+    assert!(draws.iter().all(|a| a.len() == 3 && a[1].abs() == 1.0 && a[2].abs() == 1.0), "±1 binary entries");
+    for (entry, p) in [(1, sigmoid(1.5)), (2, sigmoid(-0.2))] {
+        let positive = draws.iter().filter(|a| a[entry] > 0.0).count() as f64 / draws.len() as f64;
+        assert!((positive - p).abs() < 0.03, "entry {entry} drawn positive {positive:.3} of the time, p = {p:.3}");
     }
     let p = distribution.binary_probabilities().expect("p").expect("some");
     assert!((f64::from(p[0]) - sigmoid(1.5)).abs() < 1e-6 && (f64::from(p[1]) - sigmoid(-0.2)).abs() < 1e-6);

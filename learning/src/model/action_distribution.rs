@@ -5,9 +5,9 @@
 //! Why the second: in a mixture over all ten entries each component carries its own `grasp`,
 //! so a light component that fits the arm's motion but opens the gripper is drawn now and then,
 //! and over the hundreds of steps of a carry a weight of a percent drops the bowl. A Bernoulli
-//! head learns the gripper's probability for itself and is decoded by its mode (> 0.5), the
-//! binary counterpart of low-noise evaluation: the command changes when the policy gives the
-//! change more than even odds, never on a lone draw.
+//! head learns the gripper's probability for itself, from the whole state rather than from
+//! whichever component fits the arm, and is drawn from it (or, for the most likely action, at
+//! its mode).
 
 use candle_core::{D, DType, IndexOp as _, Result, Tensor};
 use rand::Rng as _;
@@ -74,7 +74,8 @@ impl ActionDistribution {
     }
 
     /// One low-noise draw for the first action (robomimic's evaluation: the component sampled
-    /// from the weights, every scale `std`); binary entries of their own at their mode.
+    /// from the weights, every scale `std`); binary entries of their own drawn from their
+    /// probabilities.
     pub fn sample_low_noise(&self, std: f64, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
         let weights: Vec<f64> =
             candle_nn::ops::softmax(&self.gmm.logits.i(0)?.to_dtype(DType::F64)?, D::Minus1)?.to_vec1()?;
@@ -96,7 +97,9 @@ impl ActionDistribution {
                 (m + std * noise) as f32
             })
             .collect();
-        self.push_binary_modes(&mut action)?;
+        if let Some(p) = self.binary_probabilities()? {
+            action.extend(p.iter().map(|&p| if rng.random::<f32>() < p { 1.0 } else { -1.0 }));
+        }
         Ok(action)
     }
 
