@@ -593,6 +593,33 @@ fn the_robomimic_export_has_the_documented_layout() {
 }
 
 #[test]
+fn a_refused_robomimic_export_leaves_no_file_behind() {
+    // An episode recorded without cameras cannot fill robomimic's image keys: the export says
+    // why and leaves neither the output nor its temporary file.
+    let dir = tempdir();
+    let config = EnvConfig { observe: ObservationSpec::PROPRIO_ONLY, ..EnvConfig::new("lift-bowl") };
+    let mut env = Env::new(config, 3).expect("env");
+    let first = env.observe();
+    let path = dir.path().join("no-cameras.mcap");
+    let mut writer =
+        EpisodeWriter::create(&path, &env, Source::Teleop { operator: "op".into() }, &first).expect("writer");
+    for i in 0..5 {
+        let action = exercise_action(i);
+        let outcome = env.step(&action).expect("step");
+        writer.record(&env, &action, None, &outcome).expect("record");
+    }
+    writer.finish(&env, false).expect("finish");
+    let out_dir = tempdir();
+    let out = out_dir.path().join("dataset.hdf5");
+    let options = dataset::RobomimicOptions { successful_only: false, ..Default::default() };
+    let e = dataset::export_robomimic(dir.path(), &out, &options).expect_err("no cameras");
+    assert!(e.to_string().contains("recorded without cameras"), "{e}");
+    let left: Vec<_> =
+        std::fs::read_dir(out_dir.path()).expect("list").map(|f| f.expect("entry").file_name()).collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
 fn a_full_disk_is_reported_with_the_file_not_a_panic() {
     // A 2 MB file-size limit (with SIGXFSZ ignored, as for a full disk the write fails with an
     // error): the writer must say which file it could not write, and leave no finished episode.

@@ -77,15 +77,29 @@ pub fn export_robomimic(dir: &Path, out: &Path, options: &RobomimicOptions) -> D
         .extend(index.summary.partial_files.iter().map(|f| (f.clone(), "a crashed writer's partial file".to_owned())));
     skipped.extend(index.summary.writing_files.iter().map(|f| (f.clone(), "being written now".to_owned())));
     let tmp = PathBuf::from(format!("{}.partial", out.display()));
-    let h5 = |e: hdf5_pure::Error| DatasetError::Invalid { path: tmp.clone(), reason: format!("HDF5: {e}") };
+    // A failed export leaves nothing behind: no half-written file to be mistaken for a dataset.
+    let (samples, train, valid) = write_export(&tmp, &episodes, options).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })?;
+    std::fs::rename(&tmp, out).map_err(|e| DatasetError::io(out, "cannot rename the export to", e))?;
+    Ok(RobomimicExport { path: out.to_owned(), demos: episodes.len(), samples, train, valid, skipped })
+}
+
+/// Writes the export of `episodes` to `tmp`: the samples, and the train and valid demo names.
+fn write_export(
+    tmp: &Path,
+    episodes: &[PathBuf],
+    options: &RobomimicOptions,
+) -> DatasetResult<(u64, Vec<String>, Vec<String>)> {
+    let h5 = |e: hdf5_pure::Error| DatasetError::Invalid { path: tmp.to_owned(), reason: format!("HDF5: {e}") };
     let mut builder = FileBuilder::new();
     let data = builder.create_group("data");
     builder.add_group(data.finish());
     let mask = builder.create_group("mask");
     builder.add_group(mask.finish());
-    builder.write(&tmp).map_err(h5)?;
+    builder.write(tmp).map_err(h5)?;
 
-    let file = File::open_rw(&tmp).map_err(h5)?;
+    let file = File::open_rw(tmp).map_err(h5)?;
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     let mut samples = 0u64;
     let mut env_args = None;
@@ -133,8 +147,7 @@ pub fn export_robomimic(dir: &Path, out: &Path, options: &RobomimicOptions) -> D
     }
     file.commit().map_err(h5)?;
     file.close().map_err(h5)?;
-    std::fs::rename(&tmp, out).map_err(|e| DatasetError::io(out, "cannot rename the export to", e))?;
-    Ok(RobomimicExport { path: out.to_owned(), demos: episodes.len(), samples, train, valid, skipped })
+    Ok((samples, train, valid))
 }
 
 /// One demo: `obs` at steps 0..N-1, `next_obs` at 1..N, the N actions, sparse rewards and dones.
