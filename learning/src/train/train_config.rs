@@ -113,8 +113,9 @@ pub struct ModelConfig {
     pub gmm_min_std: f64,
     /// The scale of every component at low-noise evaluation.
     pub gmm_low_noise_std: f64,
-    /// `grasp` and `reset`: `in-mixture` (robomimic) or `bernoulli` (heads of their own,
-    /// decoded by their mode; docs/learning.md).
+    /// `grasp` and `reset`: `in-mixture` (robomimic) or `bernoulli` (logits of their own,
+    /// drawn from at every rollout step; docs/learning.md). A config file without the field
+    /// reads as `in-mixture`, the only choice before there was one.
     #[serde(default)]
     pub binary_actions: BinaryActions,
 }
@@ -245,7 +246,9 @@ impl TrainConfig {
                 gmm_modes: 5,
                 gmm_min_std: 0.01,
                 gmm_low_noise_std: 1e-4,
-                binary_actions: BinaryActions::InMixture,
+                // robomimic's mixture for the paper; heads of their own on the CPU, where they
+                // doubled the success of two training seeds (docs/learning.md, session 20).
+                binary_actions: if paper { BinaryActions::InMixture } else { BinaryActions::Bernoulli },
             },
             optim: OptimConfig {
                 lr: 1e-4,
