@@ -27,7 +27,8 @@ pub enum BinaryActions {
     /// In the mixture, as every other entry (robomimic).
     #[default]
     InMixture,
-    /// Bernoulli variables of their own, decoded by their mode.
+    /// Bernoulli variables of their own: drawn from at every sampled step, at their mode for
+    /// the most likely action.
     Bernoulli,
 }
 
