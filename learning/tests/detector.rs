@@ -402,6 +402,7 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
         policy_name: "untrained".into(),
         mode: ModeChoice::Sampled,
         grasp_confirm: 1,
+        binary_cutoff: 0.0,
     };
     let always = InterventionConfig {
         threshold: 0.0,

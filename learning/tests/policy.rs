@@ -223,7 +223,7 @@ fn low_noise_actions_come_from_a_sampled_component_or_the_heaviest() {
     assert_eq!(distribution.most_likely().expect("mode"), vec![0.1, 0.6]);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let draws: Vec<Vec<f32>> =
-        (0..2000).map(|_| distribution.sample_low_noise(1e-4, &mut rng).expect("draw")).collect();
+        (0..2000).map(|_| distribution.sample_low_noise(1e-4, 0.0, &mut rng).expect("draw")).collect();
     let negative = draws.iter().filter(|a| a[1] < 0.0).count() as f64 / draws.len() as f64;
     assert!((negative - 0.3).abs() < 0.04, "the lighter component is drawn {negative:.3} of the time");
     assert!(draws.iter().all(|a| (a[0] - 0.1).abs() < 1e-3 && (a[1].abs() - 0.6).abs() < 1e-3), "low noise");
@@ -257,7 +257,7 @@ fn bernoulli_binary_entries_add_their_log_likelihood_and_are_drawn_from_their_pr
     assert_eq!(distribution.most_likely().expect("mode"), vec![-0.4, 1.0, -1.0]);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
     let draws: Vec<Vec<f32>> =
-        (0..4000).map(|_| distribution.sample_low_noise(1e-4, &mut rng).expect("draw")).collect();
+        (0..4000).map(|_| distribution.sample_low_noise(1e-4, 0.0, &mut rng).expect("draw")).collect();
     assert!(draws.iter().all(|a| a.len() == 3 && a[1].abs() == 1.0 && a[2].abs() == 1.0), "±1 binary entries");
     for (entry, p) in [(1, sigmoid(1.5)), (2, sigmoid(-0.2))] {
         let positive = draws.iter().filter(|a| a[entry] > 0.0).count() as f64 / draws.len() as f64;
@@ -265,4 +265,39 @@ fn bernoulli_binary_entries_add_their_log_likelihood_and_are_drawn_from_their_pr
     }
     let p = distribution.binary_probabilities().expect("p").expect("some");
     assert!((f64::from(p[0]) - sigmoid(1.5)).abs() < 1e-6 && (f64::from(p[1]) - sigmoid(-0.2)).abs() < 1e-6);
+}
+
+#[test]
+fn a_binary_cutoff_never_draws_a_sign_less_likely_than_it() {
+    use momart_learning::eval::check_binary_cutoff;
+    use momart_learning::model::Gmm;
+    use rand::SeedableRng as _;
+    let gmm = Gmm {
+        means: Tensor::new(&[[[0.2f32]]], &Device::Cpu).expect("means"),
+        scales: Tensor::new(&[[[0.3f32]]], &Device::Cpu).expect("scales"),
+        logits: Tensor::new(&[[0f32]], &Device::Cpu).expect("logits"),
+    };
+    let positive_share = |grasp_logit: f32, cutoff: f32| -> (f64, f64) {
+        // reset at p = 0.45, far from any cutoff here.
+        let binary = Tensor::new(&[[grasp_logit, -0.2]], &Device::Cpu).expect("binary");
+        let distribution = ActionDistribution { gmm: gmm.clone(), binary_logits: Some(binary) };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let draws: Vec<Vec<f32>> =
+            (0..4000).map(|_| distribution.sample_low_noise(1e-4, cutoff, &mut rng).expect("draw")).collect();
+        let share = |entry: usize| draws.iter().filter(|a| a[entry] > 0.0).count() as f64 / draws.len() as f64;
+        (share(1), share(2))
+    };
+    // Holding at p = 0.995: without a cutoff about 20 of 4000 draws open the gripper, with a
+    // cutoff of 0.01 none; at p = 0.0067 none closes it. The reset is drawn as before.
+    let (held, reset) = positive_share(5.3, 0.0);
+    assert!(held < 1.0 && held > 0.99, "grasp drawn positive {held} of the time without a cutoff");
+    assert!((reset - 0.45).abs() < 0.03, "reset {reset}");
+    let (held, reset) = positive_share(5.3, 0.01);
+    assert_eq!(held, 1.0, "a 0.5% opening is cut off");
+    assert!((reset - 0.45).abs() < 0.03, "reset {reset} with the cutoff");
+    assert_eq!(positive_share(-5.0, 0.01).0, 0.0, "a 0.67% closing is cut off");
+    for bad in [0.5, -0.01, f32::NAN] {
+        let message = check_binary_cutoff(bad).expect_err("refused").to_string();
+        assert!(message.contains("[0, 0.5)"), "{message}");
+    }
 }

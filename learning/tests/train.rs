@@ -123,6 +123,11 @@ fn presets_merge_with_the_file_and_bad_settings_are_refused() {
         let err = TrainConfig::parse(&format!("[optim]\n{bad}\n")).expect_err(bad);
         assert!(err.to_string().contains("lr_decay"), "{bad}: {err}");
     }
+    for bad in ["binary_cutoff = 0.5", "binary_cutoff = -0.1"] {
+        let err = TrainConfig::parse(&format!("[eval]\n{bad}\n")).expect_err(bad);
+        assert!(err.to_string().contains("eval.binary_cutoff: the binary cutoff must be in [0, 0.5)"), "{bad}: {err}");
+    }
+    assert_eq!(cpu.eval.binary_cutoff, momart_learning::model::DEFAULT_BINARY_CUTOFF);
 }
 
 #[test]
@@ -224,6 +229,7 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
         policy_name: "tiny".into(),
         mode: ModeChoice::Sampled,
         grasp_confirm: 1,
+        binary_cutoff: 0.0,
     };
     // A step limit past the task's horizon, where the env ends every episode, is refused.
     let too_long = RolloutSettings { horizon: 1_000_000, record: None, ..settings.clone() };

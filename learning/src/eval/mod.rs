@@ -18,7 +18,7 @@ pub use grasp_debounce::GraspDebounce;
 pub use intervention::{ErrorSignal, InterventionConfig, Supervisor, Verdict};
 pub use open_loop::{OpenLoopScore, WORST_STEPS, score_open_loop};
 pub use rollout::{
-    Evaluation, ModeChoice, RolloutOutcome, RolloutSettings, default_jobs, env_for, evaluate, for_each_seed, rollout,
-    rollout_dir, seed_sampling,
+    Evaluation, ModeChoice, RolloutOutcome, RolloutSettings, check_binary_cutoff, default_jobs, env_for, evaluate,
+    for_each_seed, rollout, rollout_dir, seed_sampling,
 };
 pub use supervised_rollout::{DetectorWatch, Intervention, StateHistory, StepSignals};

@@ -38,6 +38,9 @@ pub struct RolloutSettings {
     /// Consecutive draws that must ask for a change of the gripper command before it is
     /// applied ([`GraspDebounce`]); 1: every draw applied, as robomimic does.
     pub grasp_confirm: u32,
+    /// A policy's own binary entries (`grasp`, `reset`) are never drawn at a sign less likely
+    /// than this ([`crate::model::truncated`]); 0: drawn at every probability.
+    pub binary_cutoff: f32,
 }
 
 /// Which component of the policy's mixture a rollout step acts with. Either way every scale is
@@ -135,6 +138,12 @@ pub fn env_for(policy: &Policy, detector: Option<&Cvae>, settings: &RolloutSetti
     Ok(env)
 }
 
+/// A cutoff of 0.5 or more would cut off both signs.
+pub fn check_binary_cutoff(cutoff: f32) -> anyhow::Result<()> {
+    anyhow::ensure!((0.0..0.5).contains(&cutoff), "the binary cutoff must be in [0, 0.5), not {cutoff}");
+    Ok(())
+}
+
 /// Rolls `policy` out from `seed` in `env` (reset here); `sample_seed` seeds the mixture draws.
 /// The detector of `watch` draws nothing, so a watched rollout is the unwatched one until its
 /// first intervention.
@@ -146,6 +155,7 @@ pub fn rollout(
     settings: &RolloutSettings,
     watch: Option<DetectorWatch<'_>>,
 ) -> anyhow::Result<RolloutOutcome> {
+    check_binary_cutoff(settings.binary_cutoff)?;
     let mut observation = env.reset(seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
     let mut state = policy.start()?;
@@ -200,9 +210,11 @@ pub fn rollout(
                 let inputs = observation_tensors(config, 1, find, Crop::Centre, &Device::Cpu)?;
                 let distribution = policy.step_distribution(&inputs, &mut state)?;
                 let action = match settings.mode {
-                    ModeChoice::Sampled => {
-                        distribution.sample_low_noise(policy.config().gmm.low_noise_std, &mut rng)?
-                    }
+                    ModeChoice::Sampled => distribution.sample_low_noise(
+                        policy.config().gmm.low_noise_std,
+                        settings.binary_cutoff,
+                        &mut rng,
+                    )?,
                     ModeChoice::MostLikely => distribution.most_likely()?,
                 };
                 policy_time += start.elapsed().as_secs_f64();

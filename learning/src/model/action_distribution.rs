@@ -20,6 +20,11 @@ use super::gmm::{Gmm, softplus};
 pub const BINARY_ENTRIES: usize = momart_sim::ACTION_DIM - momart_sim::GRASP_ENTRY;
 const _: () = assert!(momart_sim::RESET_ENTRY == momart_sim::GRASP_ENTRY + 1 && BINARY_ENTRIES == 2);
 
+/// The default [`ActionDistribution::sample_low_noise`] cutoff: a binary entry drawn with a
+/// probability below it is not drawn at all. Measured on Table Setup from Dishwasher
+/// (`docs/learning.md`, session 21): at 1% a step the carried bowl fell out of the hand now and then.
+pub const DEFAULT_BINARY_CUTOFF: f32 = 0.01;
+
 /// How the binary entries are modelled.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -76,8 +81,8 @@ impl ActionDistribution {
 
     /// One low-noise draw for the first action (robomimic's evaluation: the component sampled
     /// from the weights, every scale `std`); binary entries of their own drawn from their
-    /// probabilities.
-    pub fn sample_low_noise(&self, std: f64, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+    /// probabilities, a sign less likely than `binary_cutoff` never (see [`truncated`]).
+    pub fn sample_low_noise(&self, std: f64, binary_cutoff: f32, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
         let weights: Vec<f64> =
             candle_nn::ops::softmax(&self.gmm.logits.i(0)?.to_dtype(DType::F64)?, D::Minus1)?.to_vec1()?;
         let u: f64 = rng.random();
@@ -99,7 +104,8 @@ impl ActionDistribution {
             })
             .collect();
         if let Some(p) = self.binary_probabilities()? {
-            action.extend(p.iter().map(|&p| if rng.random::<f32>() < p { 1.0 } else { -1.0 }));
+            action
+                .extend(p.iter().map(|&p| if rng.random::<f32>() < truncated(p, binary_cutoff) { 1.0 } else { -1.0 }));
         }
         Ok(action)
     }
@@ -116,5 +122,22 @@ impl ActionDistribution {
             action.extend(logits.iter().map(|&l| if l > 0.0 { 1.0 } else { -1.0 }));
         }
         Ok(())
+    }
+}
+
+/// A binary entry's probability of being > 0 with either sign's tail below `cutoff` cut off:
+/// truncation sampling's epsilon (Hewitt et al., 2022). Why: the network smooths a little
+/// probability onto the gripper opening everywhere (about 1% a step while it lifts the bowl),
+/// which over a carry's hundreds of steps drops the bowl, while every release it was taught
+/// rises well above that (measured in `docs/learning.md`). The mode (a cutoff of 0.5) is too
+/// much: a release whose moment the state does not pin down is spread over steps at well under
+/// one half each, and never happens.
+pub fn truncated(p: f32, cutoff: f32) -> f32 {
+    if p < cutoff {
+        0.0
+    } else if 1.0 - p < cutoff {
+        1.0
+    } else {
+        p
     }
 }

@@ -21,7 +21,7 @@ mod scan_encoder;
 mod tiered_rnn;
 mod winograd_conv;
 
-pub use action_distribution::{ActionDistribution, BINARY_ENTRIES, BinaryActions};
+pub use action_distribution::{ActionDistribution, BINARY_ENTRIES, BinaryActions, DEFAULT_BINARY_CUTOFF, truncated};
 pub use conv::{Conv, ConvGeometry};
 pub(crate) use cpu_buffers::with_slices;
 pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorNetworkConfig, DetectorSignals};

@@ -189,7 +189,13 @@ impl Policy {
 
     /// One rollout step: an action drawn from the low-noise distribution
     /// ([`ActionDistribution::sample_low_noise`]).
-    pub fn act(&self, inputs: &[Tensor], state: &mut PolicyState, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
-        self.step_distribution(inputs, state)?.sample_low_noise(self.config.gmm.low_noise_std, rng)
+    pub fn act(
+        &self,
+        inputs: &[Tensor],
+        state: &mut PolicyState,
+        binary_cutoff: f32,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<f32>> {
+        self.step_distribution(inputs, state)?.sample_low_noise(self.config.gmm.low_noise_std, binary_cutoff, rng)
     }
 }

@@ -192,6 +192,14 @@ pub struct EvalConfig {
     /// Consecutive draws that must ask for a change of the gripper command (1: every draw).
     #[serde(default = "one_draw")]
     pub grasp_confirm: u32,
+    /// A binary action entry is never drawn at a sign less likely than this (0: at every
+    /// probability); see [`crate::model::truncated`].
+    #[serde(default = "default_binary_cutoff")]
+    pub binary_cutoff: f32,
+}
+
+fn default_binary_cutoff() -> f32 {
+    crate::model::DEFAULT_BINARY_CUTOFF
 }
 
 fn one_draw() -> u32 {
@@ -269,6 +277,7 @@ impl TrainConfig {
                 record: true,
                 mode: ModeChoice::Sampled,
                 grasp_confirm: 1,
+                binary_cutoff: crate::model::DEFAULT_BINARY_CUTOFF,
             },
         }
     }
@@ -317,6 +326,8 @@ impl TrainConfig {
             self.optim.lr_decay_epochs
         );
         anyhow::ensure!(self.checkpoints.every > 0, "checkpoints.every must be at least 1");
+        crate::eval::check_binary_cutoff(self.eval.binary_cutoff)
+            .map_err(|e| anyhow::anyhow!("eval.binary_cutoff: {e}"))?;
         anyhow::ensure!(self.model.gmm_modes > 0, "model.gmm_modes must be at least 1");
         // A recurrent state run past the window length meets states training never produced.
         let seq = d.seq_len;

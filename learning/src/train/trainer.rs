@@ -294,6 +294,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         policy_name: out.display().to_string(),
         mode: config.eval.mode,
         grasp_confirm: config.eval.grasp_confirm,
+        binary_cutoff: config.eval.binary_cutoff,
     };
     let jobs = if config.eval.jobs == 0 { default_jobs() } else { config.eval.jobs };
     let mut best_score = metrics.iter().filter_map(score).fold(None, |best: Option<(f64, f64)>, s| match best {

@@ -77,12 +77,13 @@ pub fn eval(
         );
     })?;
     println!(
-        "{} {} (epoch {}, {:?} mode, gripper changes after {} draws): success {:.1}% of {} rollouts, mean length {:.0} steps, policy {:.2} ms/step, {:.1} min on {jobs} threads",
+        "{} {} (epoch {}, {:?} mode, gripper changes after {} draws, binary cutoff {}): success {:.1}% of {} rollouts, mean length {:.0} steps, policy {:.2} ms/step, {:.1} min on {jobs} threads",
         settings.task,
         settings.layout,
         info.epoch,
         settings.mode,
         settings.grasp_confirm,
+        settings.binary_cutoff,
         100.0 * evaluation.success_rate(),
         evaluation.rollouts.len(),
         evaluation.mean_steps(),
@@ -151,7 +152,7 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     let runs = 200;
     let t = Instant::now();
     for _ in 0..runs {
-        std::hint::black_box(policy.act(&one, &mut state, &mut rng)?);
+        std::hint::black_box(policy.act(&one, &mut state, momart_learning::model::DEFAULT_BINARY_CUTOFF, &mut rng)?);
     }
     println!("  inference: {:.2} ms per 20 Hz step (network only)", 1e3 * t.elapsed().as_secs_f64() / runs as f64);
     Ok(())

@@ -125,6 +125,11 @@ enum Command {
         /// gripper holds)
         #[arg(long, default_value_t = 1)]
         grasp_confirm: u32,
+        /// A policy's own gripper and reset probabilities are drawn from, except that a sign less
+        /// likely than this is never taken (0: every draw taken, however unlikely; with the
+        /// gripper modelled in the mixture it does nothing)
+        #[arg(long, default_value_t = momart_learning::model::DEFAULT_BINARY_CUTOFF)]
+        binary_cutoff: f32,
         /// With this error detector (a checkpoint or a detector run's folder): roll every seed out
         /// without and, where it fires, with it, and print the paper's Table 2 row
         #[arg(long)]
@@ -233,6 +238,7 @@ fn main() -> anyhow::Result<()> {
             record,
             mode,
             grasp_confirm,
+            binary_cutoff,
             detector,
             signal,
             threshold,
@@ -251,6 +257,7 @@ fn main() -> anyhow::Result<()> {
                 policy_name: checkpoint.display().to_string(),
                 mode,
                 grasp_confirm,
+                binary_cutoff,
             };
             match detector {
                 None => commands::eval(&checkpoint, settings, episodes, seed, sample_seed, jobs)?,
