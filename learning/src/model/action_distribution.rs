@@ -20,9 +20,9 @@ use super::gmm::{Gmm, softplus};
 pub const BINARY_ENTRIES: usize = momart_sim::ACTION_DIM - momart_sim::GRASP_ENTRY;
 const _: () = assert!(momart_sim::RESET_ENTRY == momart_sim::GRASP_ENTRY + 1 && BINARY_ENTRIES == 2);
 
-/// The default [`ActionDistribution::sample_low_noise`] cutoff: a binary entry drawn with a
-/// probability below it is not drawn at all. Measured on Table Setup from Dishwasher
-/// (`docs/learning.md`, session 21): at 1% a step the carried bowl fell out of the hand now and then.
+/// The default cutoff of [`truncated`] in [`ActionDistribution::sample_low_noise`]. Measured on
+/// Table Setup from Dishwasher (`docs/learning.md`, session 21): against no cutoff, more
+/// successes at 20 of 30 checkpoints, fewer at 5.
 pub const DEFAULT_BINARY_CUTOFF: f32 = 0.01;
 
 /// How the binary entries are modelled.
