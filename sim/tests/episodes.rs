@@ -198,6 +198,7 @@ fn sink_episode() -> &'static Path {
             layout: Layout::Standard,
             mode: ExpertMode::Expert,
             action_noise: None,
+            missed_grasps: 0.0,
             observe: ObservationSpec::ALL,
             seeds: 1..2,
             out: dir.path().to_owned(),
@@ -217,6 +218,7 @@ fn noisy_sink_episode(noise: ActionNoise, out: PathBuf) -> PathBuf {
         layout: Layout::Standard,
         mode: ExpertMode::Expert,
         action_noise: Some(noise),
+        missed_grasps: 0.0,
         observe: ObservationSpec::PROPRIO_ONLY,
         seeds: 1..2,
         out,
@@ -338,6 +340,7 @@ fn collecting_again_completes_a_dataset_without_touching_finished_episodes() {
         layout: Layout::Shifted,
         mode: ExpertMode::Expert,
         action_noise: None,
+        missed_grasps: 0.0,
         observe: ObservationSpec::ALL,
         seeds: 2..3,
         out: dir.path().to_owned(),
@@ -348,7 +351,7 @@ fn collecting_again_completes_a_dataset_without_touching_finished_episodes() {
     let modified = std::fs::metadata(&first[0].path).and_then(|m| m.modified()).expect("mtime");
 
     // A crashed run's partial file for the next seed is recorded afresh.
-    let stale = dataset::episode_file_name("table-cleanup-to-sink", Layout::Shifted, ExpertMode::Expert, None, 3);
+    let stale = dataset::episode_file_name("table-cleanup-to-sink", Layout::Shifted, ExpertMode::Expert, None, 0.0, 3);
     std::fs::write(episode::partial_path(&dir.path().join(&stale)), b"half an episode").expect("write");
     plan.seeds = 2..4;
     let second = dataset::collect(&plan, &|_| {}).expect("collect again");
@@ -456,7 +459,7 @@ fn a_live_partial_file_is_left_alone_and_a_dropped_writers_is_recovered() {
     // Labelled as a perturbed demonstrator's steps are: the label is the idle action.
     for i in 0..25 {
         let outcome = env.step(&exercise_action(i)).expect("step");
-        writer.record_labelled(&env, &exercise_action(i), Some(&Action::IDLE), None, &outcome).expect("record");
+        writer.record_labelled(&env, &exercise_action(i), Some(&Action::IDLE), false, None, &outcome).expect("record");
     }
     let partial = episode::partial_path(&path);
     assert!(episode::is_being_written(&partial));
@@ -492,7 +495,8 @@ fn a_killed_writer_leaves_a_partial_file_that_recover_restores() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("spawn momart-sim");
-    let name = dataset::episode_file_name("table-cleanup-to-dishwasher", Layout::Standard, ExpertMode::Expert, None, 0);
+    let name =
+        dataset::episode_file_name("table-cleanup-to-dishwasher", Layout::Standard, ExpertMode::Expert, None, 0.0, 0);
     let path = dir.path().join(name);
     let partial = episode::partial_path(&path);
     // Kill it once a few seconds of the episode are on disk.
@@ -664,4 +668,57 @@ fn a_blown_up_simulation_is_refused_and_the_steps_before_it_survive() {
     let recovery = recover_partial(&episode::partial_path(&path)).expect("recover");
     assert_eq!(recovery.steps, 21);
     assert!(dataset::verify_replay(&read_episode(&path).expect("read")).expect("replay").verified());
+}
+
+#[test]
+fn a_grasp_missed_on_purpose_is_recorded_as_a_mistake_and_not_taught() {
+    let dir = tempdir();
+    let plan = CollectPlan {
+        task: "table-setup-from-dishwasher".into(),
+        layout: Layout::Standard,
+        mode: ExpertMode::Expert,
+        action_noise: None,
+        missed_grasps: 1.0,
+        observe: ObservationSpec::PROPRIO_ONLY,
+        seeds: 1..2,
+        out: dir.path().to_owned(),
+        jobs: 1,
+    };
+    let done = dataset::collect(&plan, &|_| {}).expect("collect");
+    let path = &done[0].path;
+    assert!(path.to_string_lossy().contains("-expert-missed1-000001."), "{}", path.display());
+    let episode = read_episode(path).expect("read");
+    assert!(episode.metadata.outcome.success, "the expert still solves it after the miss");
+    assert_eq!(episode.metadata.header.missed_grasps, 1.0);
+    let index = dataset::build_index(dir.path()).expect("index");
+    assert_eq!(index.episodes[0].missed_grasps, 1.0);
+
+    // One run of steps is the mistake: the hand goes down beside the rim and closes on nothing.
+    let mistakes: Vec<usize> = (0..episode.actions.len()).filter(|&i| episode.actions[i].mistake).collect();
+    let (first, last) = (mistakes[0], mistakes[mistakes.len() - 1]);
+    assert_eq!(mistakes.len(), last - first + 1, "one contiguous mistake");
+    assert!(mistakes.len() > 20, "{} steps", mistakes.len());
+    assert!(episode.actions[last].action[8] > 0.0, "the mistake ends with the gripper closing");
+    assert!(episode.lowdim[first..=last + 1].iter().all(|o| !o.proprio.grasped), "nothing is grasped by the miss");
+    // What follows is taught: the gripper opens again, and the bowl is grasped later.
+    assert!(episode.actions[last + 1].is_taught() && episode.actions[last + 1].action[8] < 0.0);
+    assert!(episode.lowdim[last + 1..].iter().any(|o| o.proprio.grasped));
+    // The labels' statistics and the `taught` key leave the mistake out.
+    let taught = dataset::taught_array(&episode, 0..episode.actions.len());
+    let expected: Vec<f32> =
+        (0..episode.actions.len()).map(|i| if mistakes.contains(&i) { 0.0 } else { 1.0 }).collect();
+    assert_eq!(taught.values, dataset::KeyValues::F32(expected));
+    assert_eq!(index.stats["actions"].count as usize, episode.actions.len() - mistakes.len());
+    // A replay reproduces it, and the flags travel with the images drawn again.
+    let rendered = dir.path().join("rendered.mcap");
+    assert!(
+        dataset::render_replay(&episode, CameraIntrinsics::fetch_head(16, 12), &rendered).expect("render").verified()
+    );
+    assert_eq!(read_episode(&rendered).expect("read").actions, episode.actions);
+
+    for chance in [-0.1, 1.5, f64::NAN] {
+        let bad = CollectPlan { missed_grasps: chance, seeds: 2..3, ..plan.clone() };
+        let e = dataset::collect(&bad, &|_| {}).expect_err("out of range");
+        assert!(e.to_string().contains("missed grasp must be in [0, 1]"), "{e}");
+    }
 }

@@ -22,6 +22,9 @@ pub struct CollectPlan {
     pub mode: ExpertMode,
     /// Execution noise on its commands (none: as it plans them).
     pub action_noise: Option<ActionNoise>,
+    /// The chance that the expert misses its grasp of the bowl on purpose first, to show the
+    /// retry (0: never; see [`Expert::with_missed_grasps`]).
+    pub missed_grasps: f64,
     /// What is recorded besides the low-dimensional state: without cameras an episode is a few
     /// percent of the size, and `replay --render` draws the images again from its states.
     pub observe: ObservationSpec,
@@ -60,14 +63,15 @@ pub struct CollectedEpisode {
     pub collected: Collected,
 }
 
-/// The file name of a collected episode: task, layout, demonstrator, its noise if any, and seed.
-/// The noise is in the name so that a resumed collection never takes an episode recorded with
-/// other settings for its own.
+/// The file name of a collected episode: task, layout, demonstrator, its noise and shown missed
+/// grasps if any, and seed. These are in the name so that a resumed collection never takes an
+/// episode recorded with other settings for its own.
 pub fn episode_file_name(
     task: &str,
     layout: Layout,
     mode: ExpertMode,
     noise: Option<ActionNoise>,
+    missed_grasps: f64,
     seed: u64,
 ) -> String {
     let mode = match mode {
@@ -78,7 +82,8 @@ pub fn episode_file_name(
         let base = n.base.map_or(String::new(), |b| format!("-base{}x{}", b.sigma, b.correlation));
         format!("-noise{}x{}{base}", n.arm.sigma, n.arm.correlation)
     });
-    format!("{task}-{layout}-{mode}{noise}-{seed:06}.{}", episode::EPISODE_EXTENSION)
+    let missed = if missed_grasps > 0.0 { format!("-missed{missed_grasps}") } else { String::new() };
+    format!("{task}-{layout}-{mode}{noise}{missed}-{seed:06}.{}", episode::EPISODE_EXTENSION)
 }
 
 /// Records one episode per seed of `plan` into `plan.out`, `plan.jobs` at a time, calling
@@ -91,6 +96,7 @@ pub fn collect(
     on_episode: &(dyn Fn(&CollectedEpisode) + Sync),
 ) -> DatasetResult<Vec<CollectedEpisode>> {
     crate::task_by_name(&plan.task)?;
+    crate::expert::check_missed_grasps(plan.missed_grasps)?;
     std::fs::create_dir_all(&plan.out).map_err(|e| DatasetError::io(&plan.out, "cannot create", e))?;
     let seeds: Vec<u64> = plan.seeds.clone().collect();
     let next = AtomicUsize::new(0);
@@ -126,7 +132,14 @@ pub fn collect(
 }
 
 fn collect_one(plan: &CollectPlan, seed: u64) -> DatasetResult<CollectedEpisode> {
-    let path = plan.out.join(episode_file_name(&plan.task, plan.layout, plan.mode, plan.action_noise, seed));
+    let path = plan.out.join(episode_file_name(
+        &plan.task,
+        plan.layout,
+        plan.mode,
+        plan.action_noise,
+        plan.missed_grasps,
+        seed,
+    ));
     if path.exists() {
         episode::read_metadata(&path)?;
         return Ok(CollectedEpisode { seed, path, collected: Collected::Skipped });
@@ -160,11 +173,13 @@ fn record_expert(path: &Path, plan: &CollectPlan, seed: u64) -> DatasetResult<(b
     };
     let mut header = EpisodeHeader::for_env(&env, source);
     header.action_noise = plan.action_noise;
+    header.missed_grasps = plan.missed_grasps;
     let mut writer = EpisodeWriter::create_with_header(path, &env, header, &observation)?;
-    let expert = Expert::new(&env, plan.mode, seed)?.with_action_noise(plan.action_noise, seed);
+    let expert = Expert::with_missed_grasps(&env, plan.mode, seed, plan.missed_grasps)?
+        .with_action_noise(plan.action_noise, seed);
     let run = run_expert_observed(&mut env, expert, |env, action, outcome| {
         writer
-            .record_labelled(env, &action.applied, action.intended.as_ref(), None, outcome)
+            .record_labelled(env, &action.applied, action.intended.as_ref(), action.mistake, None, outcome)
             .map_err(DatasetError::from)
     })?;
     let path = writer.finish(&env, run.success)?;

@@ -29,6 +29,9 @@ pub struct IndexEntry {
     /// The execution noise a scripted demonstrator ran with, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_noise: Option<ActionNoise>,
+    /// The chance of a grasp missed on purpose its demonstrator ran with (0: none).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub missed_grasps: f64,
     /// Finished or recovered.
     pub status: EpisodeStatus,
     /// Whether the task was solved.
@@ -125,6 +128,7 @@ pub fn build_index(dir: &Path) -> DatasetResult<DatasetIndex> {
             seed: h.seed,
             source: h.source.clone(),
             action_noise: h.action_noise,
+            missed_grasps: h.missed_grasps,
             status: o.status,
             success: o.success,
             steps: o.steps,
@@ -168,4 +172,8 @@ pub fn read_index(dir: &Path) -> DatasetResult<DatasetIndex> {
     let path = dir.join(INDEX_FILE);
     let bytes = std::fs::read(&path).map_err(|e| DatasetError::io(&path, "cannot read", e))?;
     serde_json::from_slice(&bytes).map_err(|e| DatasetError::Invalid { path, reason: e.to_string() })
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }

@@ -10,7 +10,7 @@ mod robomimic;
 pub use collect::{CollectPlan, Collected, CollectedEpisode, collect, episode_file_name};
 pub use index::{DatasetIndex, DatasetSummary, INDEX_FILE, IndexEntry, build_index, read_index, write_index};
 pub use observation_keys::{
-    CAMERA_KEYS, KeyArray, KeyType, KeyValues, action_array, live_observation_arrays, observation_arrays,
+    CAMERA_KEYS, KeyArray, KeyType, KeyValues, action_array, live_observation_arrays, observation_arrays, taught_array,
 };
 pub use replay::{Mismatch, ReplayReport, render_replay, verify_replay};
 pub use robomimic::{DEPTH_RANGE_M, ROBOMIMIC_ENV_TYPE, RobomimicExport, RobomimicOptions, export_robomimic};

@@ -140,6 +140,14 @@ pub fn action_array(e: &EpisodeData, steps: Range<usize>) -> KeyArray {
     KeyArray { name: "actions", shape: vec![crate::ACTION_DIM], values: KeyValues::F32(action_labels(e, steps)) }
 }
 
+/// Whether each of `steps` is taught (`steps x 1`: 1, or 0 for a step of a mistake a
+/// demonstrator showed on purpose, [`crate::episode::ActionRecord::is_taught`]): a learner
+/// weights each step's loss by it.
+pub fn taught_array(e: &EpisodeData, steps: Range<usize>) -> KeyArray {
+    let taught = e.actions[steps].iter().map(|a| if a.is_taught() { 1.0 } else { 0.0 }).collect();
+    KeyArray { name: "taught", shape: vec![1], values: KeyValues::F32(taught) }
+}
+
 /// [`action_array`]'s values.
 pub(crate) fn action_labels(e: &EpisodeData, steps: Range<usize>) -> Vec<f32> {
     e.actions[steps].iter().flat_map(|a| a.label()).collect()

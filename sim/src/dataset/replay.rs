@@ -80,9 +80,12 @@ pub fn render_replay(episode: &EpisodeData, camera: CameraIntrinsics, out: &Path
             let mut outcome = outcome.clone();
             render(env, &mut outcome.observation);
             let index = outcome.step - 1;
-            // A perturbed demonstrator's labels travel with the re-rendered episode.
-            let intended = episode.actions.get(index as usize).and_then(|r| r.intended).map(Action::new).transpose()?;
-            writer.record_labelled(env, action, intended.as_ref(), inputs.get(&index).copied(), &outcome)?;
+            // A perturbed demonstrator's labels, and its shown mistakes, travel with the
+            // re-rendered episode.
+            let record = episode.actions.get(index as usize);
+            let intended = record.and_then(|r| r.intended).map(Action::new).transpose()?;
+            let mistake = record.is_some_and(|r| r.mistake);
+            writer.record_labelled(env, action, intended.as_ref(), mistake, inputs.get(&index).copied(), &outcome)?;
         }
         Ok(())
     })?;

@@ -161,6 +161,14 @@ fn write_demo(file: &File, name: &str, episode: &EpisodeData) -> Result<(), hdf5
     demo.create_dataset("actions", |b| {
         b.with_f32_data(&actions).with_shape(&[n as u64, 10]);
     })?;
+    // A demonstrator's shown mistakes: robomimic reads no such weight and would imitate them,
+    // so they are written for a loader that does.
+    if episode.actions.iter().any(|a| !a.is_taught()) {
+        let taught: Vec<i64> = episode.actions.iter().map(|a| i64::from(a.is_taught())).collect();
+        demo.create_dataset("taught", |b| {
+            b.with_i64_data(&taught);
+        })?;
+    }
     let mut rewards = vec![0.0f32; n];
     let mut dones = vec![0i64; n];
     if let Some(last) = n.checked_sub(1) {

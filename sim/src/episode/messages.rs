@@ -155,6 +155,11 @@ pub struct ActionRecord {
     /// action). Absent for operators, policies, noise-free experts and older recordings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub intended: Option<[f32; 10]>,
+    /// Whether the step is part of a mistake a scripted demonstrator showed on purpose (a
+    /// grasp missed to show its retry): its states are history for a learner, its action is
+    /// not a label. Absent (false) for every other step and older recordings.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub mistake: bool,
     /// `Env::digest` after the step: replay checks every step against it.
     pub digest: String,
 }
@@ -163,6 +168,11 @@ impl ActionRecord {
     /// The action to learn from at this step: the intended one where recorded, else the applied.
     pub fn label(&self) -> [f32; 10] {
         self.intended.unwrap_or(self.action)
+    }
+
+    /// Whether a learner is taught [`ActionRecord::label`] here: every step but a shown mistake.
+    pub fn is_taught(&self) -> bool {
+        !self.mistake
     }
 }
 

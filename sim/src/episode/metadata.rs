@@ -57,6 +57,9 @@ pub struct EpisodeHeader {
     pub source: Source,
     /// The execution noise a scripted demonstrator ran with, if any.
     pub action_noise: Option<ActionNoise>,
+    /// The chance of a grasp missed on purpose a scripted demonstrator ran with (0: none;
+    /// `Expert::with_missed_grasps`).
+    pub missed_grasps: f64,
     /// Wall-clock start, milliseconds since the Unix epoch.
     pub start_time_unix_ms: u64,
     /// A full state is stored every this many steps.
@@ -79,6 +82,7 @@ impl EpisodeHeader {
             seed: env.seed(),
             source,
             action_noise: None,
+            missed_grasps: 0.0,
             start_time_unix_ms: unix_ms_now(),
             state_stride: super::DEFAULT_STATE_STRIDE,
             camera_size: [config.camera.width, config.camera.height],
@@ -112,6 +116,9 @@ impl EpisodeHeader {
                 m.insert("action_noise_base_sigma".into(), base.sigma.to_string());
                 m.insert("action_noise_base_correlation".into(), base.correlation.to_string());
             }
+        }
+        if self.missed_grasps > 0.0 {
+            m.insert("missed_grasps".into(), self.missed_grasps.to_string());
         }
         m.insert("start_time_unix_ms".into(), self.start_time_unix_ms.to_string());
         m.insert("state_stride".into(), self.state_stride.to_string());
@@ -151,6 +158,8 @@ impl EpisodeHeader {
                 Some(noise.map_err(|e| e.to_string())?)
             }
         };
+        // Absent where none were shown, and in episodes written before they could be.
+        let missed_grasps = if m.contains_key("missed_grasps") { parse(m, "missed_grasps")? } else { 0.0 };
         let size = get(m, "camera_size")?;
         let camera_size = size
             .split_once('x')
@@ -164,6 +173,7 @@ impl EpisodeHeader {
             seed: parse(m, "seed")?,
             source,
             action_noise,
+            missed_grasps,
             start_time_unix_ms: parse(m, "start_time_unix_ms")?,
             state_stride: parse(m, "state_stride")?,
             camera_size,

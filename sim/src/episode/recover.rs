@@ -177,7 +177,9 @@ fn accumulate(
     match m.channel.topic.as_str() {
         topics::ACTION => {
             let a: ActionRecord = serde_json::from_slice(&m.data).map_err(|e| corrupt(&e))?;
-            stats.push("actions", &a.label());
+            if a.is_taught() {
+                stats.push("actions", &a.label());
+            }
         }
         topics::LOWDIM => {
             let o: LowDimRecord = serde_json::from_slice(&m.data).map_err(|e| corrupt(&e))?;

@@ -157,17 +157,19 @@ impl EpisodeWriter {
         input: Option<&serde_json::Value>,
         outcome: &StepOutcome,
     ) -> EpisodeResult<()> {
-        self.record_labelled(env, action, None, input, outcome)
+        self.record_labelled(env, action, None, false, input, outcome)
     }
 
     /// Records one step as [`EpisodeWriter::record`] does, with what a demonstrator run with
     /// execution noise meant to do (`intended`, kept as the step's training label) where
-    /// `action` is its perturbed command.
+    /// `action` is its perturbed command, and whether the step is part of a `mistake` it showed
+    /// on purpose (recorded, not a label: [`ActionRecord::mistake`]).
     pub fn record_labelled(
         &mut self,
         env: &Env,
         action: &Action,
         intended: Option<&Action>,
+        mistake: bool,
         input: Option<&serde_json::Value>,
         outcome: &StepOutcome,
     ) -> EpisodeResult<()> {
@@ -183,9 +185,13 @@ impl EpisodeWriter {
             step: applied,
             action: *action.as_array(),
             intended: intended.map(|a| *a.as_array()),
+            mistake,
             digest: env.digest(),
         };
-        self.stats.push("actions", &record.label());
+        // The statistics normalise what is learnt: the labels taught.
+        if record.is_taught() {
+            self.stats.push("actions", &record.label());
+        }
         self.json(c.action, applied, &record)?;
         if let Some(input) = input {
             self.json(c.operator_input, applied, &OperatorInputRecord { step: applied, input: input.clone() })?;

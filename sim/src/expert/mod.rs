@@ -5,7 +5,10 @@
 //! A plan is a list of [`Skill`]s (navigate, approach, move the hand, grip, pull, check) built at
 //! reset; the suboptimal mode perturbs it the way the paper's new operators did: noisy, slower
 //! commands, hesitations, detours, missed grasps that are retried, a drawer opened twice.
-//! Either can run with [`ActionNoise`], which perturbs what it does to show it correcting.
+//! Either can run with [`ActionNoise`], which perturbs what it does to show it correcting, and
+//! can show missed grasps of the bowl and their retries ([`Expert::with_missed_grasps`]): the
+//! steps of such a mistake are marked ([`ExpertAction::mistake`]) so that a learner sees the
+//! states it leads to and the recovery from them, without being taught the mistake itself.
 
 mod action_noise;
 mod grasps;
@@ -52,6 +55,16 @@ impl Expert {
     /// The expert for the env's task, planned from its state now (call right after a reset).
     /// `seed` drives the suboptimal mode's quirks.
     pub fn new(env: &Env, mode: ExpertMode, seed: u64) -> SimResult<Self> {
+        Self::with_missed_grasps(env, mode, seed, 0.0)
+    }
+
+    /// [`Expert::new`], missing its grasp of the bowl on purpose first with probability
+    /// `chance` (seeded by `seed`): the hand closes on nothing beside the rim, then opens and
+    /// grasps again as after any miss. Why: the expert never misses, so a policy cloned from it
+    /// has never seen the fingers shut on nothing, and, when its own grasp misses, opens again
+    /// at about 1% a step where the expert retries at once (`docs/learning.md`).
+    pub fn with_missed_grasps(env: &Env, mode: ExpertMode, seed: u64, chance: f64) -> SimResult<Self> {
+        check_missed_grasps(chance)?;
         let (quirks, noise, pace) = match mode {
             ExpertMode::Expert => (Quirks::none(), None, 1.0),
             ExpertMode::Suboptimal => {
@@ -61,6 +74,7 @@ impl Expert {
                 (Quirks::suboptimal(rng), Some(noise), pace)
             }
         };
+        let quirks = quirks.with_shown_misses(ChaCha8Rng::seed_from_u64(seed ^ 0x0015_5ed6_7a5b), chance);
         let plan = plan_for(env, quirks).ok_or_else(|| SimError::UnknownTask {
             name: format!("{} (no scripted expert)", env.task().name()),
             known: crate::MOMART_TASKS.join(", "),
@@ -93,6 +107,7 @@ impl Expert {
     /// The next action, and what it was before the execution noise (if any) perturbed it.
     pub fn act_with_intent(&mut self, env: &Env) -> ExpertAction {
         let mut raw = self.next(env);
+        let mistake = self.plan.is_mistake(self.index);
         if let Some(rng) = &mut self.noise {
             // Shaky hands: noise on the arm commands, and on the base while it is driven (a
             // joystick let go of reads zero).
@@ -103,10 +118,10 @@ impl Expert {
         }
         let intended = Action::new(raw).unwrap_or(Action::IDLE);
         let Some(process) = &mut self.action_noise else {
-            return ExpertAction { applied: intended, intended: None };
+            return ExpertAction { applied: intended, intended: None, mistake };
         };
         process.perturb(&mut raw);
-        ExpertAction { applied: Action::new(raw).unwrap_or(Action::IDLE), intended: Some(intended) }
+        ExpertAction { applied: Action::new(raw).unwrap_or(Action::IDLE), intended: Some(intended), mistake }
     }
 
     fn next(&mut self, env: &Env) -> [f32; 10] {
@@ -182,6 +197,18 @@ pub struct ExpertAction {
     /// What the demonstrator meant, where [`ActionNoise`] perturbed it into `applied`. The
     /// suboptimal operator's shaky hands are its own behaviour, so they are in both.
     pub intended: Option<Action>,
+    /// Whether the step is part of a mistake shown on purpose ([`Expert::with_missed_grasps`]):
+    /// not to be imitated. The suboptimal operator's own misses are its behaviour, not marked.
+    pub mistake: bool,
+}
+
+/// Refuses a chance of a shown missed grasp outside [0, 1].
+pub fn check_missed_grasps(chance: f64) -> SimResult<()> {
+    if (0.0..=1.0).contains(&chance) {
+        Ok(())
+    } else {
+        Err(SimError::InvalidSetting(format!("the chance of a missed grasp must be in [0, 1], not {chance}")))
+    }
 }
 
 /// How one expert episode went.

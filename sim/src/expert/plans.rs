@@ -3,6 +3,8 @@
 //! Distances below are from the front of a piece of furniture to the base centre ("standoff"),
 //! chosen so that the handles, the bowl and the drop points are inside the arm's workspace box.
 
+use std::ops::Range;
+
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
@@ -38,25 +40,43 @@ const AT_OPEN_DRAWER: f32 = 0.78;
 const PULL: f32 = 0.33;
 /// The door is let go at this angle and drops open by itself.
 const DOOR_RELEASE: f32 = 0.5;
+/// How far along the rim (m) a grasp shown missed closes: far enough past the wall of the 7.5 cm
+/// bowl that the fingers close on nothing (none caught it in 20 episodes, docs/kitchen-and-tasks.md).
+const SHOWN_MISS: [f32; 2] = [0.08, 0.1];
+/// Steps a grasp shown missed keeps the gripper closing: the fingers are shut by then.
+const SHOWN_MISS_CLOSING: u32 = 12;
 
-/// How the plan is perturbed for the suboptimal expert.
+/// How the plan is perturbed for the suboptimal expert, and the mistakes it shows on purpose.
 pub struct Quirks {
     rng: Option<ChaCha8Rng>,
+    shown_misses: Option<(ChaCha8Rng, f64)>,
 }
 
 impl Quirks {
     /// No quirks: the expert.
     pub fn none() -> Self {
-        Self { rng: None }
+        Self { rng: None, shown_misses: None }
     }
 
     /// The suboptimal operator's quirks, drawn from `rng`.
     pub fn suboptimal(rng: ChaCha8Rng) -> Self {
-        Self { rng: Some(rng) }
+        Self { rng: Some(rng), shown_misses: None }
+    }
+
+    /// The same quirks, and a grasp of the bowl missed on purpose with probability `chance`
+    /// (drawn from `rng`), marked as a mistake in the plan (see [`Plan::is_mistake`]).
+    pub fn with_shown_misses(self, rng: ChaCha8Rng, chance: f64) -> Self {
+        Self { shown_misses: (chance > 0.0).then_some((rng, chance)), ..self }
     }
 
     fn chance(&mut self, p: f64) -> bool {
         self.rng.as_mut().is_some_and(|r| r.random_bool(p))
+    }
+
+    /// How far along the rim to miss the bowl on purpose this time, if at all.
+    fn shown_miss(&mut self) -> Option<f32> {
+        let (rng, chance) = self.shown_misses.as_mut()?;
+        rng.random_bool(*chance).then(|| rng.random_range(SHOWN_MISS[0]..SHOWN_MISS[1]))
     }
 
     fn range(&mut self, lo: f32, hi: f32) -> f32 {
@@ -68,6 +88,8 @@ impl Quirks {
 pub struct Plan {
     /// The skills.
     pub skills: Vec<Skill>,
+    /// The skills that make up mistakes shown on purpose: recorded, never taught.
+    mistakes: Vec<Range<usize>>,
     quirks: Quirks,
 }
 
@@ -75,6 +97,19 @@ impl Plan {
     fn push(&mut self, skill: Skill) -> usize {
         self.skills.push(skill);
         self.skills.len() - 1
+    }
+
+    /// Whether skill `index` is part of a mistake shown on purpose, so that what follows it
+    /// (the recovery) is seen in the demonstrations; a learner is not to imitate the mistake.
+    pub fn is_mistake(&self, index: usize) -> bool {
+        self.mistakes.iter().any(|m| m.contains(&index))
+    }
+
+    /// Pushes the skills `show` adds as a mistake shown on purpose.
+    fn mistake(&mut self, show: impl FnOnce(&mut Self)) {
+        let start = self.skills.len();
+        show(self);
+        self.mistakes.push(start..self.skills.len());
     }
 
     fn hesitate(&mut self) {
@@ -139,13 +174,15 @@ impl Plan {
     /// Moves the open hand above the bowl's rim and down onto it, `miss` metres to the side, on
     /// the side of the rim with room for the fingers in `container`.
     fn reach_rim(&mut self, miss: f32, container: Option<&'static str>) {
+        self.reach_rim_by(&rim_stages(container), miss, container);
+    }
+
+    /// [`Plan::reach_rim`] through the given stages of [`rim_stages`].
+    fn reach_rim_by(&mut self, stages: &[(f32, f32, f32)], miss: f32, container: Option<&'static str>) {
         let side = move |env: &Env| grasps::roomier_side(env, container);
-        // A deliberate miss need not get all the way: the grasp after it is what counts. The hand
-        // comes straight down from high above, so that it does not land on the drawer over the
-        // bowl's.
+        // A deliberate miss need not get all the way: the grasp after it is what counts.
         let required = miss == 0.0;
-        let high = if container.is_some() { 0.3 } else { 0.12 };
-        for (above, tolerance, speed) in [(high, 0.04, 0.3), (0.12, 0.03, 0.3), (0.0, 0.01, 0.08)] {
+        for &(above, tolerance, speed) in stages {
             self.push(Skill::Hand {
                 target: Box::new(move |env| grasps::bowl_rim(env, above, miss, side(env))),
                 tolerance,
@@ -166,8 +203,24 @@ impl Plan {
             self.push(Skill::Grip { close: true, steps: 24 });
             self.push(Skill::Grip { close: false, steps: 8 });
         }
-        let retry_from = self.push(Skill::Grip { close: false, steps: 20 });
-        self.reach_rim(0.0, container);
+        let retry_from = if let Some(miss) = self.quirks.shown_miss() {
+            // The expert shows a missed grasp and its retry: down beside the rim and closing on
+            // nothing is the mistake; opening, rising a little and down onto the rim again is
+            // what is taught. (Back up high, as any retry goes, would cost 100 steps more.)
+            let [high, just_above, onto] = rim_stages(container);
+            self.reach_rim_by(&[high, just_above], 0.0, container);
+            self.mistake(|plan| {
+                plan.reach_rim_by(&[onto], miss, container);
+                plan.push(Skill::Grip { close: true, steps: SHOWN_MISS_CLOSING });
+            });
+            let retry_from = self.push(Skill::Grip { close: false, steps: 20 });
+            self.reach_rim_by(&[just_above, onto], 0.0, container);
+            retry_from
+        } else {
+            let retry_from = self.push(Skill::Grip { close: false, steps: 20 });
+            self.reach_rim(0.0, container);
+            retry_from
+        };
         self.push(Skill::Grip { close: true, steps: 24 });
         self.push(Skill::Check {
             condition: Box::new(|env| holds(env, names::BOWL)),
@@ -329,6 +382,14 @@ fn handle_name(part: &'static str) -> &'static str {
     }
 }
 
+/// The stages of reaching the bowl's rim in `container` (height above it, tolerance, speed):
+/// straight down from high above, so that the hand does not land on the drawer over the bowl's,
+/// then from just above, then onto it.
+fn rim_stages(container: Option<&'static str>) -> [(f32, f32, f32); 3] {
+    let high = if container.is_some() { 0.3 } else { 0.12 };
+    [(high, 0.04, 0.3), (0.12, 0.03, 0.3), (0.0, 0.01, 0.08)]
+}
+
 fn holds(env: &Env, name: &str) -> bool {
     env.controllers().gripper.attached.map(|a| a.object) == env.scene().body(name)
 }
@@ -385,7 +446,7 @@ fn open_dishwasher(plan: &mut Plan) {
 
 /// The plan for the env's task, from its state at reset.
 pub fn plan_for(env: &Env, quirks: Quirks) -> Option<Plan> {
-    let mut plan = Plan { skills: Vec::new(), quirks };
+    let mut plan = Plan { skills: Vec::new(), mistakes: Vec::new(), quirks };
     plan.push(Skill::Tuck);
     match env.task().name() {
         TableCleanup::TO_SINK | TableCleanup::TO_DISHWASHER => {

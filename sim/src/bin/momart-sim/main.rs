@@ -201,13 +201,13 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Experts { task, layout, seeds, suboptimal, noise, frames: Some(dir), .. } => {
             let mode = if suboptimal { ExpertMode::Suboptimal } else { ExpertMode::Expert };
-            expert_frames(&task, layout, seeds.start, mode, noise.action_noise()?, &dir)
+            expert_frames(&task, layout, seeds.start, &noise.demonstrator(mode)?, &dir)
         }
         Command::Experts { task, layout, seeds, suboptimal, noise, jobs, verbose, frames: None } => {
             let tasks: Vec<&str> = if task == "all" { MOMART_TASKS.to_vec() } else { vec![task.as_str()] };
             let mode = if suboptimal { ExpertMode::Suboptimal } else { ExpertMode::Expert };
             let jobs = jobs.unwrap_or_else(default_jobs);
-            experts(&tasks, layout, seeds, mode, noise.action_noise()?, jobs, verbose)
+            experts(&tasks, layout, seeds, &noise.demonstrator(mode)?, jobs, verbose)
         }
         Command::Collect { task, layout, policy, noise, no_cameras, episodes, first_seed, out, jobs } => {
             datasets::collect(&momart_sim::dataset::CollectPlan {
@@ -215,6 +215,7 @@ fn main() -> anyhow::Result<()> {
                 layout,
                 mode: policy.mode(),
                 action_noise: noise.action_noise()?,
+                missed_grasps: noise.missed_grasps,
                 observe: ObservationSpec { cameras: !no_cameras, laser: true },
                 seeds: first_seed..first_seed + episodes,
                 out,
@@ -339,15 +340,18 @@ fn experts(
     tasks: &[&str],
     layout: Layout,
     seeds: std::ops::Range<u64>,
-    mode: ExpertMode,
-    noise: Option<ActionNoise>,
+    demonstrator: &Demonstrator,
     jobs: usize,
     verbose: bool,
 ) -> anyhow::Result<()> {
-    let with_noise = noise.map_or(String::new(), |n| {
+    let Demonstrator { mode, noise, missed_grasps } = *demonstrator;
+    let mut with_noise = noise.map_or(String::new(), |n| {
         let base = n.base.map_or(String::new(), |b| format!(", the base's {} correlated {}", b.sigma, b.correlation));
         format!(", action noise {} correlated {}{base}", n.arm.sigma, n.arm.correlation)
     });
+    if missed_grasps > 0.0 {
+        with_noise += &format!(", grasps missed on purpose at {missed_grasps}");
+    }
     println!(
         "{:<30} {:>8} {:>9} {:>9} {:>8}   ({mode:?}{with_noise}, {layout} layout, seeds {seeds:?})",
         "task", "success", "mean len", "max len", "wall s"
@@ -369,7 +373,7 @@ fn experts(
                             config.layout = layout;
                             config.observe = ObservationSpec::PROPRIO_ONLY;
                             let mut env = Env::new(config, seed)?;
-                            let expert = Expert::new(&env, mode, seed)?.with_action_noise(noise, seed);
+                            let expert = demonstrator.expert(&env, seed)?;
                             let episode = run_expert(&mut env, expert)?;
                             if verbose {
                                 println!(
@@ -407,20 +411,13 @@ fn experts(
 
 /// Runs one expert episode and writes a third-person view every 10 steps: for seeing what an
 /// expert does wrong.
-fn expert_frames(
-    task: &str,
-    layout: Layout,
-    seed: u64,
-    mode: ExpertMode,
-    noise: Option<ActionNoise>,
-    dir: &Path,
-) -> anyhow::Result<()> {
+fn expert_frames(task: &str, layout: Layout, seed: u64, demonstrator: &Demonstrator, dir: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut config = EnvConfig::new(task);
     config.layout = layout;
     config.observe = ObservationSpec::PROPRIO_ONLY;
     let mut env = Env::new(config, seed)?;
-    let mut expert = Expert::new(&env, mode, seed)?.with_action_noise(noise, seed);
+    let mut expert = demonstrator.expert(&env, seed)?;
     let mut frame = RgbdFrame::default();
     loop {
         let outcome = env.step(&expert.act(&env))?;
@@ -450,7 +447,8 @@ fn expert_frames(
     }
 }
 
-/// The demonstrators' execution noise (DART): off unless `--action-noise` is given.
+/// The demonstrators' execution noise (DART), off unless `--action-noise` is given, and their
+/// grasps missed on purpose, none unless `--missed-grasps` is given.
 #[derive(Clone, Copy, Debug, clap::Args)]
 struct NoiseArgs {
     /// Perturb the demonstrator's base and arm commands by Gaussian noise of this standard
@@ -468,9 +466,33 @@ struct NoiseArgs {
     /// Step-to-step correlation of the base's noise (default: `--noise-correlation`).
     #[arg(long, requires = "base_noise")]
     base_noise_correlation: Option<f32>,
+    /// The chance, in [0, 1], that the expert misses its grasp of the bowl on purpose first
+    /// (closes beside the rim) and grasps again: the episodes then show the fingers shut on
+    /// nothing and the retry, the miss itself marked as not to be imitated.
+    #[arg(long, default_value_t = 0.0)]
+    missed_grasps: f64,
+}
+
+/// A scripted demonstrator and how it is perturbed.
+#[derive(Clone, Copy, Debug)]
+struct Demonstrator {
+    mode: ExpertMode,
+    noise: Option<ActionNoise>,
+    missed_grasps: f64,
+}
+
+impl Demonstrator {
+    fn expert(&self, env: &Env, seed: u64) -> momart_sim::SimResult<Expert> {
+        Ok(Expert::with_missed_grasps(env, self.mode, seed, self.missed_grasps)?.with_action_noise(self.noise, seed))
+    }
 }
 
 impl NoiseArgs {
+    fn demonstrator(&self, mode: ExpertMode) -> anyhow::Result<Demonstrator> {
+        momart_sim::expert::check_missed_grasps(self.missed_grasps)?;
+        Ok(Demonstrator { mode, noise: self.action_noise()?, missed_grasps: self.missed_grasps })
+    }
+
     fn action_noise(&self) -> anyhow::Result<Option<ActionNoise>> {
         let Some(sigma) = self.action_noise else { return Ok(None) };
         let noise = ActionNoise::new(sigma, self.noise_correlation)?;
