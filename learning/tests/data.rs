@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use momart_learning::data::{CacheSelection, DataError, DatasetCache, SequenceSampler, build_cache, split_by_episode};
-use momart_sim::dataset::{KeyValues, action_array, observation_arrays};
+use momart_sim::dataset::{KeyValues, action_array, observation_arrays, taught_array};
 use momart_sim::episode::{EpisodeWriter, RunningStats, Source, read_episode};
 use momart_sim::{Env, EnvConfig, exercise_action};
 
@@ -45,7 +45,7 @@ fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
     let header = build_cache(dir.path(), &out, &CacheSelection { all: true, keys: None }, |_| {}).expect("cache");
     assert_eq!(header.total_steps, STEPS.iter().map(|&s| u64::from(s)).sum::<u64>());
     let names: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
-    assert_eq!(&names[..3], ["actions", "rgb", "rgb_wrist"]);
+    assert_eq!(&names[..4], ["actions", "taught", "rgb", "rgb_wrist"]);
     assert!(names.contains(&"proprio") && names.contains(&"scan") && names.contains(&"depth"));
 
     let cache = DatasetCache::open(&out).expect("open");
@@ -56,12 +56,12 @@ fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
     build_cache(dir.path(), &low_dim, &CacheSelection { all: true, keys }, |_| {}).expect("cache");
     let low_dim = DatasetCache::open(&low_dim).expect("open");
     let names: Vec<&str> = low_dim.header().keys.iter().map(|k| k.name.as_str()).collect();
-    assert_eq!(names, ["actions", "proprio", "gt_nav"]);
+    assert_eq!(names, ["actions", "taught", "proprio", "gt_nav"]);
     for (i, episode) in cache.header().episodes.iter().enumerate() {
         let data = read_episode(&dir.path().join(&episode.file)).expect("episode");
         for (start, len) in [(3u64, 4u64), (60, 8)].into_iter().filter(|(s, l)| s + l <= episode.steps) {
             let range = start as usize..(start + len) as usize;
-            let mut expected = vec![action_array(&data, range.clone())];
+            let mut expected = vec![action_array(&data, range.clone()), taught_array(&data, range.clone())];
             expected.extend(observation_arrays(&data, range));
             for array in expected {
                 let key = cache.key(array.name).expect("key");

@@ -7,7 +7,7 @@ mod common;
 use candle_core::{DType, Device, Tensor, Var};
 use common::{check_gradients, max_abs_diff, values};
 use momart_learning::model::{
-    ActionDistribution, BinaryActions, Conv, ConvGeometry, CoreConfig, GmmConfig, ImageTrunk, InputKind,
+    ActionDistribution, BinaryActions, Conv, ConvGeometry, CoreConfig, Crop, GmmConfig, ImageTrunk, InputKind,
     ObservationEncoderConfig, ObservationInput, Parameters, Policy, PolicyConfig, ResNet18, TierConfig, TieredRnn,
     TieredRnnConfig,
 };
@@ -207,7 +207,7 @@ fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
         .expect("actions");
         let vars = params.vars();
         assert!(vars.len() > 10, "{core:?}: {} variables", vars.len());
-        check_gradients(&vars, 3, || policy.loss(&inputs, &actions, true).expect("loss"));
+        check_gradients(&vars, 3, || policy.loss(&inputs, &actions, None, true).expect("loss"));
     }
 }
 
@@ -300,4 +300,55 @@ fn a_binary_cutoff_never_draws_a_sign_less_likely_than_it() {
         let message = check_binary_cutoff(bad).expect_err("refused").to_string();
         assert!(message.contains("[0, 0.5)"), "{message}");
     }
+}
+
+#[test]
+fn steps_not_taught_add_nothing_to_the_loss_and_the_taught_weigh_alike() {
+    use momart_learning::data::Batch;
+    use momart_learning::train::batch_tensors;
+    use momart_sim::dataset::KeyValues;
+
+    let config = tiny_policy(CoreConfig::Rnn { hidden: 4, layers: 1, horizon: 50 }, BinaryActions::Bernoulli);
+    let params = Parameters::seeded(6, DType::F32, &Device::Cpu);
+    let policy = Policy::new(&config, params.var_builder()).expect("policy");
+    let (batch, steps) = (2, 3);
+    let n = batch * steps;
+    let wave = |width: usize, scale: f32| (0..n * width).map(|i| ((i * 37 % 11) as f32 - 5.0) * scale).collect();
+    let windows = |actions: &[f32], taught: &[f32]| Batch {
+        batch,
+        seq_len: steps,
+        keys: vec![
+            ("rgb".into(), vec![8, 10, 3], KeyValues::U8((0..n * 240).map(|i| (i * 13 % 256) as u8).collect())),
+            ("scan".into(), vec![32], KeyValues::F32(wave(32, 0.3))),
+            ("proprio".into(), vec![3], KeyValues::F32(wave(3, 0.2))),
+            ("actions".into(), vec![3], KeyValues::F32(actions.to_vec())),
+            ("taught".into(), vec![1], KeyValues::F32(taught.to_vec())),
+        ],
+    };
+    let loss = |actions: &[f32], taught: &[f32]| {
+        let t = batch_tensors(&config, &windows(actions, taught), Crop::Centre, &Device::Cpu).expect("tensors");
+        let value = policy.loss(&t.inputs, &t.actions, t.weights.as_ref(), false).expect("loss");
+        (t.weights.is_some(), f64::from(value.to_scalar::<f32>().expect("scalar")))
+    };
+    let actions = [0.3, 1.0, -1.0, -0.5, 1.0, 1.0, 0.8, -1.0, -1.0, 0.1, -1.0, 1.0, -0.9, 1.0, -1.0, 0.4, 1.0, 1.0];
+    let (weighted, all) = loss(&actions, &[1.0; 6]);
+    assert!(!weighted, "every step taught: the plain mean");
+
+    // One step left out at a time: the loss is the mean over the other five, so these add up to
+    // six times the mean over all.
+    let mut sum = 0.0;
+    for k in 0..n {
+        let mut taught = [1.0; 6];
+        taught[k] = 0.0;
+        let (weighted, without_k) = loss(&actions, &taught);
+        assert!(weighted);
+        sum += without_k;
+        // Whatever the left-out step's label, the loss is the same.
+        let mut other = actions;
+        other[3 * k..3 * k + 3].copy_from_slice(&[-0.7, -1.0, 1.0]);
+        assert_eq!(loss(&other, &taught).1, without_k, "step {k}");
+    }
+    assert!((sum - 6.0 * all).abs() < 1e-4 * all.abs().max(1.0), "{sum} against 6 x {all}");
+    // A batch with nothing taught teaches nothing, without dividing by zero.
+    assert_eq!(loss(&actions, &[0.0; 6]), (true, 0.0));
 }

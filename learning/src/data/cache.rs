@@ -16,7 +16,9 @@ use std::io::Read as _;
 use std::os::unix::fs::FileExt as _;
 use std::path::{Path, PathBuf};
 
-use momart_sim::dataset::{CAMERA_KEYS, KeyArray, KeyType, KeyValues, action_array, build_index, observation_arrays};
+use momart_sim::dataset::{
+    CAMERA_KEYS, KeyArray, KeyType, KeyValues, action_array, build_index, observation_arrays, taught_array,
+};
 use momart_sim::episode::{EpisodeData, KeyStats, RunningStats, read_episode, read_episode_without_cameras};
 use serde::{Deserialize, Serialize};
 
@@ -28,9 +30,12 @@ const MAGIC: &[u8; 12] = b"MOMARTCACHE\0";
 /// shape or what it holds) bumps it. 3: `object_in_base` (its first form, a 7-wide pose with a
 /// quaternion, was cached by version 2 builds). 4: `actions` are the steps' labels, the intended
 /// actions of a demonstrator run with execution noise (a version 3 build reading such episodes
-/// cached the applied ones).
-pub const CACHE_VERSION: u32 = 4;
+/// cached the applied ones). 5: `taught`, whether each step's label is taught (0 in a mistake a
+/// demonstrator showed on purpose).
+pub const CACHE_VERSION: u32 = 5;
 const ALIGN: u64 = 64;
+/// The keys every cache holds, whatever the selection: the labels and whether each is taught.
+pub const LABEL_KEYS: [&str; 2] = ["actions", "taught"];
 
 /// One episode of the cache.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -154,7 +159,7 @@ pub struct CacheSelection {
 
 impl CacheSelection {
     fn keep(&self, name: &str) -> bool {
-        name == "actions" || self.keys.as_ref().is_none_or(|keys| keys.iter().any(|k| k == name))
+        LABEL_KEYS.contains(&name) || self.keys.as_ref().is_none_or(|keys| keys.iter().any(|k| k == name))
     }
 }
 
@@ -212,7 +217,7 @@ pub fn build_cache(
     };
     // The keys and their shapes, from the first episode; every other must match them.
     let first = read(&dir.join(&first_entry.file))?;
-    let mut arrays = vec![action_array(&first, 0..1)];
+    let mut arrays = vec![action_array(&first, 0..1), taught_array(&first, 0..1)];
     arrays.extend(observation_arrays(&first, 0..1));
     if let Some(missing) = selection.keys.iter().flatten().find(|k| !arrays.iter().any(|a| a.name == k.as_str())) {
         let have: Vec<&str> = arrays.iter().map(|a| a.name).collect();
@@ -248,7 +253,10 @@ pub fn build_cache(
     let derived: Vec<usize> = (0..header.keys.len())
         .filter(|&i| {
             let k = &header.keys[i];
-            k.name != "actions" && k.dtype == KeyType::F32 && k.shape.len() == 1 && !header.stats.contains_key(&k.name)
+            !LABEL_KEYS.contains(&k.name.as_str())
+                && k.dtype == KeyType::F32
+                && k.shape.len() == 1
+                && !header.stats.contains_key(&k.name)
         })
         .collect();
     let mut derived_stats: Vec<RunningStats> = vec![RunningStats::default(); derived.len()];
@@ -294,7 +302,7 @@ pub fn build_cache(
         let steps = episode.steps as usize;
         for start in (0..steps).step_by(CHUNK_STEPS) {
             let chunk = start..(start + CHUNK_STEPS).min(steps);
-            let mut arrays = vec![action_array(&data, chunk.clone())];
+            let mut arrays = vec![action_array(&data, chunk.clone()), taught_array(&data, chunk.clone())];
             arrays.extend(observation_arrays(&data, chunk));
             arrays.retain(|a| selection.keep(a.name));
             let names: Vec<&str> = arrays.iter().map(|a| a.name).collect();

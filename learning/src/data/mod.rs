@@ -6,7 +6,9 @@ mod goal_pairs;
 mod sequences;
 mod step_order;
 
-pub use cache::{CACHE_VERSION, CacheHeader, CacheSelection, CachedEpisode, CachedKey, DatasetCache, build_cache};
+pub use cache::{
+    CACHE_VERSION, CacheHeader, CacheSelection, CachedEpisode, CachedKey, DatasetCache, LABEL_KEYS, build_cache,
+};
 pub use goal_pairs::{GoalPairSampler, GoalPairs};
 pub use sequences::{Batch, SequenceSampler, split_by_episode};
 pub use step_order::{StepOrder, key_values};

@@ -60,9 +60,14 @@ impl ActionDistribution {
         self.gmm.log_prob(&actions.narrow(D::Minus1, 0, continuous)?)? + binary_log_prob
     }
 
-    /// The mean negative log-likelihood of `actions` over every leading position: the loss.
-    pub fn nll(&self, actions: &Tensor) -> Result<Tensor> {
-        self.log_prob(actions)?.neg()?.mean_all()
+    /// The negative log-likelihood of `actions`, the loss: its mean over every leading position,
+    /// or with `weights` (of the leading shape, summing to one) their weighted sum.
+    pub fn nll(&self, actions: &Tensor, weights: Option<&Tensor>) -> Result<Tensor> {
+        let nll = self.log_prob(actions)?.neg()?;
+        match weights {
+            None => nll.mean_all(),
+            Some(w) => (&nll * w.to_dtype(nll.dtype())?)?.sum_all(),
+        }
     }
 
     /// The heaviest component of the first mixture, the first of equals.

@@ -151,10 +151,11 @@ impl Policy {
     }
 
     /// The training loss: the mean negative log-likelihood of `actions` `[batch, steps,
-    /// action_dim]` over every step of every window.
-    pub fn loss(&self, inputs: &[Tensor], actions: &Tensor, train: bool) -> Result<Tensor> {
+    /// action_dim]` over every step of every window, or its sum weighted by `weights` `[batch,
+    /// steps]` (summing to one; see [`ActionDistribution::nll`]).
+    pub fn loss(&self, inputs: &[Tensor], actions: &Tensor, weights: Option<&Tensor>, train: bool) -> Result<Tensor> {
         let (batch, steps, _) = actions.dims3()?;
-        self.window_distribution(inputs, batch, steps, train)?.nll(actions)
+        self.window_distribution(inputs, batch, steps, train)?.nll(actions, weights)
     }
 
     /// The state a rollout starts from.

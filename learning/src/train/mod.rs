@@ -26,7 +26,7 @@ pub use train_config::{
     Algorithm, CheckpointConfig, DataConfig, EvalConfig, ModelConfig, OptimConfig, Preset, TrainConfig,
 };
 pub use trainer::{
-    EpochMetrics, TrainProgress, TrainSummary, batch_tensors, best_three_mean, open_checkpoint, policy_config,
-    prepare_cache, train,
+    BatchTensors, EpochMetrics, TrainProgress, TrainSummary, batch_tensors, best_three_mean, open_checkpoint,
+    policy_config, prepare_cache, sampled_keys, train,
 };
 pub use weight_average::WeightAverage;

@@ -20,7 +20,7 @@ use super::plots::write_plots;
 use super::run_folder::{EpochRecord, RunStart, begin_epochs, epoch_bar, epoch_seed, start_run};
 use super::train_config::TrainConfig;
 use super::weight_average::WeightAverage;
-use crate::data::{Batch, CacheSelection, DatasetCache, SequenceSampler, build_cache, split_by_episode};
+use crate::data::{Batch, CacheSelection, DatasetCache, LABEL_KEYS, SequenceSampler, build_cache, split_by_episode};
 use crate::eval::{RolloutSettings, default_jobs, evaluate, rollout_dir};
 use crate::model::{
     Crop, GmmConfig, InputKind, ObservationEncoderConfig, ObservationInput, Parameters, Policy, PolicyConfig,
@@ -99,7 +99,9 @@ pub fn prepare_cache(dataset: &Path, keys: &[String], progress: &mut dyn FnMut(&
                 }
                 // Keep what the old cache held, so that configs over the same data do not
                 // rebuild in turn.
-                keys.extend(cache.header().keys.iter().map(|k| k.name.clone()).filter(|k| k != "actions"));
+                keys.extend(
+                    cache.header().keys.iter().map(|k| k.name.clone()).filter(|k| !LABEL_KEYS.contains(&k.as_str())),
+                );
                 keys.sort();
                 keys.dedup();
             }
@@ -155,21 +157,49 @@ pub fn policy_config(config: &TrainConfig, cache: &DatasetCache) -> anyhow::Resu
     })
 }
 
-/// The tensors of a batch: the policy's inputs (`batch * seq_len` samples) and the actions
-/// `[batch, seq_len, action_dim]`.
+/// The tensors of a batch.
+pub struct BatchTensors {
+    /// The policy's inputs, `batch * seq_len` samples.
+    pub inputs: Vec<Tensor>,
+    /// The action labels, `[batch, seq_len, action_dim]`.
+    pub actions: Tensor,
+    /// Where some step of the batch is not taught (a demonstrator's shown mistake), each step's
+    /// loss weight `[batch, seq_len]`: 0 for those, the rest equal and summing to one. `None`
+    /// when every step is taught: the plain mean, as before such steps existed.
+    pub weights: Option<Tensor>,
+}
+
+/// The keys a policy's training windows read: the labels, whether each is taught, the
+/// observations.
+pub fn sampled_keys(config: &TrainConfig) -> Vec<&str> {
+    let mut keys = vec!["actions", "taught"];
+    keys.extend(config.data.observations.iter().map(String::as_str));
+    keys
+}
+
+/// The batch's tensors (the sampler reads `actions`, `taught` and the observation keys).
 pub fn batch_tensors(
     config: &PolicyConfig,
     batch: &Batch,
     crop: Crop<'_>,
     device: &Device,
-) -> anyhow::Result<(Vec<Tensor>, Tensor)> {
+) -> anyhow::Result<BatchTensors> {
     let n = batch.batch * batch.seq_len;
     let inputs = observation_tensors(&config.observations, n, |k| batch.get(k), crop, device)?;
     let Some(momart_sim::dataset::KeyValues::F32(actions)) = batch.get("actions") else {
         anyhow::bail!("the batch has no actions")
     };
     let actions = Tensor::from_slice(actions, (batch.batch, batch.seq_len, config.gmm.action_dim), device)?;
-    Ok((inputs, actions))
+    let weights = match batch.get("taught") {
+        Some(momart_sim::dataset::KeyValues::F32(taught)) if taught.contains(&0.0) => {
+            // A batch with no taught step (windows inside a mistake) teaches nothing: weights 0.
+            let count = taught.iter().filter(|t| **t != 0.0).count().max(1) as f32;
+            let weights: Vec<f32> = taught.iter().map(|t| if *t == 0.0 { 0.0 } else { 1.0 / count }).collect();
+            Some(Tensor::from_vec(weights, (batch.batch, batch.seq_len), device)?)
+        }
+        _ => None,
+    };
+    Ok(BatchTensors { inputs, actions, weights })
 }
 
 /// How a run reports as it goes (`M`: its epochs' metrics).
@@ -278,8 +308,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     };
 
     let (train_episodes, valid_episodes) = split_by_episode(&cache, config.data.valid_every, config.seed);
-    let mut keys: Vec<&str> = vec!["actions"];
-    keys.extend(config.data.observations.iter().map(String::as_str));
+    let keys = sampled_keys(config);
     let mut train_sampler = SequenceSampler::new(&cache, &train_episodes, &keys, config.data.seq_len, config.seed)?;
     let mut valid_sampler = if valid_episodes.is_empty() {
         None
@@ -312,9 +341,9 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         for step in 0..config.optim.steps_per_epoch {
             let t0 = Instant::now();
             let batch = train_sampler.next_batch(&cache, config.data.batch)?;
-            let (inputs, actions) = batch_tensors(&policy_config, &batch, Crop::Random(&mut crop_rng), &device)?;
+            let b = batch_tensors(&policy_config, &batch, Crop::Random(&mut crop_rng), &device)?;
             let t1 = Instant::now();
-            let loss = policy.loss(&inputs, &actions, true)?;
+            let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
             let grads = loss.backward()?;
             adam.step(&grads)?;
             if let Some(average) = &average {
@@ -341,8 +370,8 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
                 let mut sum = 0.0;
                 for _ in 0..config.data.valid_batches.max(1) {
                     let batch = sampler.next_batch(&cache, config.data.batch)?;
-                    let (inputs, actions) = batch_tensors(&policy_config, &batch, Crop::Centre, &device)?;
-                    sum += f64::from(model.loss(&inputs, &actions, false)?.to_scalar::<f32>()?);
+                    let b = batch_tensors(&policy_config, &batch, Crop::Centre, &device)?;
+                    sum += f64::from(model.loss(&b.inputs, &b.actions, b.weights.as_ref(), false)?.to_scalar::<f32>()?);
                 }
                 Some(sum / config.data.valid_batches.max(1) as f64)
             }

@@ -9,7 +9,7 @@ use momart_learning::eval::{RolloutSettings, default_jobs, evaluate, score_open_
 use momart_learning::model::{Crop, Parameters, Policy};
 use momart_learning::train::{
     EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prepare_cache,
-    train as run_training,
+    sampled_keys, train as run_training,
 };
 use rand::SeedableRng as _;
 
@@ -101,8 +101,7 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     let policy = Policy::new(&policy_config, params.var_builder())?;
     let mut adam = momart_learning::train::Adam::new(params.vars(), config.optim.lr)?;
     let (train_episodes, _) = split_by_episode(&cache, config.data.valid_every, config.seed);
-    let mut keys = vec!["actions"];
-    keys.extend(config.data.observations.iter().map(String::as_str));
+    let keys = sampled_keys(config);
     let mut sampler = SequenceSampler::new(&cache, &train_episodes, &keys, config.data.seq_len, config.seed)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
     let samples = config.data.batch * config.data.seq_len;
@@ -110,9 +109,9 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     for i in 0..steps + 2 {
         let t0 = Instant::now();
         let batch = sampler.next_batch(&cache, config.data.batch)?;
-        let (inputs, actions) = batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)?;
+        let b = batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)?;
         let t1 = Instant::now();
-        let loss = policy.loss(&inputs, &actions, true)?;
+        let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
         let t2 = Instant::now();
         let grads = loss.backward()?;
         let t3 = Instant::now();
@@ -146,7 +145,7 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     println!("  both: {:.0} samples/s", n * samples as f64 / (load + step));
     // Inference: one step of a rollout (batch 1), recurrent state carried.
     let batch = sampler.next_batch(&cache, 1)?;
-    let (inputs, _) = batch_tensors(&policy_config, &batch, Crop::Centre, &Device::Cpu)?;
+    let inputs = batch_tensors(&policy_config, &batch, Crop::Centre, &Device::Cpu)?.inputs;
     let one: Vec<_> = inputs.iter().map(|t| t.narrow(0, 0, 1)).collect::<Result<_, _>>()?;
     let mut state = policy.start()?;
     let runs = 200;
