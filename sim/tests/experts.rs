@@ -53,3 +53,37 @@ fn an_expert_episode_is_the_same_every_time() {
     let b = solve("table-cleanup-to-sink", Layout::Standard, 4, ExpertMode::Suboptimal).0;
     assert_eq!(a, b);
 }
+
+/// The fingers' room beside the rim held, as the expert needs it (`grasps::FINGER_ROOM`).
+const FINGER_ROOM: f32 = 0.06;
+
+#[test]
+fn the_expert_holds_the_bowl_by_its_left_rim_unless_a_wall_is_in_the_way() {
+    use momart_sim::kitchen::names;
+    use rapier3d::prelude::Vector;
+    // Seeds whose bowls stand with room to spare on the left (5, 7) and without (8, 12).
+    for seed in [5, 7, 8, 12] {
+        let mut config = EnvConfig::new("table-setup-from-dishwasher");
+        config.observe = ObservationSpec::PROPRIO_ONLY;
+        let mut env = Env::new(config, seed).unwrap();
+        let mut expert = Expert::new(&env, ExpertMode::Expert, seed).unwrap();
+        let bowl_body = env.scene().body(names::BOWL).unwrap();
+        while env.controllers().gripper.attached.map(|a| a.object) != Some(bowl_body) {
+            assert!(env.step_count() < env.task().horizon(), "seed {seed}: the bowl is never grasped");
+            env.step(&expert.act(&env)).unwrap();
+        }
+        let bodies = &env.world().bodies;
+        let left = bodies[env.robot().base].position().rotation * Vector::Y;
+        let bowl = bodies[bowl_body].translation();
+        let held_left = (bodies[env.robot().gripper].translation() - bowl).dot(left) > 0.0;
+        // The room between the bowl's left rim (7.5 cm out) and the tray's wall on that side.
+        let tray = env.scene().region(&names::inside_of(names::DISHWASHER_TRAY)).unwrap();
+        let pose = tray.world_pose(env.world());
+        let half = tray.half_extents;
+        let width =
+            half.x * (pose.rotation * Vector::X).dot(left).abs() + half.y * (pose.rotation * Vector::Y).dot(left).abs();
+        let room = width - (bowl - pose.translation).dot(left) - 0.075;
+        assert!((room - FINGER_ROOM).abs() > 0.01, "seed {seed}: room {room} too near the threshold to tell");
+        assert_eq!(held_left, room >= FINGER_ROOM, "seed {seed}: room {room:.3} on the left");
+    }
+}

@@ -94,14 +94,26 @@ pub fn hand_for_bowl_at(env: &Env, bowl_floor: Vector) -> Option<Pose> {
     Some(Pose::from_parts(bowl_floor, level) * hand_in_bowl)
 }
 
+/// Room (m) the fingers need between the rim held and a wall beside it.
+const FINGER_ROOM: f32 = 0.06;
+
 /// Which rim of the bowl to hold: the robot's left (1), unless the bowl stands in the named region
-/// closer to its left wall than to its right one (-1), where the fingers would hit the wall.
+/// with less than [`FINGER_ROOM`] between its left rim and the wall on that side (-1). Why not
+/// the side nearer the region's centre, as until session 22: that split the demonstrations
+/// evenly between the two rims at the tray's centre line (57% left), and a policy cloned from
+/// them closed its hand between the two, over the bowl.
 pub fn roomier_side(env: &Env, region: Option<&str>) -> f32 {
     let (Some(region), Some(bowl)) = (region.and_then(|r| env.scene().region(r)), object(env, names::BOWL)) else {
         return 1.0;
     };
-    let centre = region.world_pose(env.world()).translation;
-    if (centre - bowl.translation).dot(robot_left(env)) >= 0.0 { 1.0 } else { -1.0 }
+    let pose = region.world_pose(env.world());
+    let left = robot_left(env);
+    // The region's half-width along the robot's left, whichever way the region is turned.
+    let half = region.half_extents;
+    let width =
+        half.x * (pose.rotation * Vector::X).dot(left).abs() + half.y * (pose.rotation * Vector::Y).dot(left).abs();
+    let room = width - (bowl.translation - pose.translation).dot(left) - BOWL[0];
+    if room >= FINGER_ROOM { 1.0 } else { -1.0 }
 }
 
 /// A point on the floor of a named region: `along` from its centre in the region's x (toward the
