@@ -6,7 +6,7 @@ use std::path::Path;
 use momart_learning::data::DatasetCache;
 use momart_learning::eval::{ModeChoice, OpenLoopScore, RolloutSettings, WORST_STEPS, evaluate, score_open_loop};
 use momart_learning::train::{
-    TRAINED_WEIGHTS, TrainConfig, TrainProgress, epoch_dir, load_policy, saved_epochs, train,
+    TRAINED_WEIGHTS, TrainConfig, TrainProgress, epoch_dir, load_policy, prepare_cache, saved_epochs, train,
 };
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Env, EnvConfig, Layout, ObservationSpec, exercise_action};
@@ -296,4 +296,48 @@ fn a_recurrent_policy_fits_one_episode_almost_deterministically() {
     assert!(fitted.worst_steps.windows(2).all(|w| w[0].1 >= w[1].1) && fitted.worst_steps[0].1 >= fitted.nll);
     assert!(fitted.worst_steps.iter().all(|&(t, _)| t < 24));
     assert!(score_open_loop(&load_policy(&epoch_dir(&config.out, 8)).expect("p").0, &cache, &[5]).is_err());
+}
+
+/// One episode of `steps` exercise steps whose steps `mistakes` are recorded as shown mistakes
+/// labelled with every entry `label` (the applied actions, so the observations, are the same
+/// whatever `label` is).
+fn episode_with_mistakes(dir: &Path, steps: u32, mistakes: std::ops::Range<u32>, label: f32) {
+    let mut config = EnvConfig::new("lift-bowl");
+    config.observe = ObservationSpec::PROPRIO_ONLY;
+    let mut env = Env::new(config, 0).expect("env");
+    let first = env.observe();
+    let mut writer = EpisodeWriter::create(&dir.join("episode-0.mcap"), &env, Source::Expert, &first).expect("writer");
+    let wrong = momart_sim::Action::new([label; momart_sim::ACTION_DIM]).expect("action");
+    for s in 0..steps {
+        let action = exercise_action(s);
+        let outcome = env.step(&action).expect("step");
+        let mistake = mistakes.contains(&s);
+        writer.record_labelled(&env, &action, mistake.then_some(&wrong), mistake, None, &outcome).expect("record");
+    }
+    writer.finish(&env, true).expect("finish");
+}
+
+#[test]
+fn open_loop_scores_leave_shown_mistakes_out() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dir.path().join("data");
+    std::fs::create_dir(&data).expect("mkdir");
+    dataset(&data, 1, 24);
+    let mut config = tiny_config(&data, &dir.path().join("run"), 1);
+    config.data.valid_every = 0;
+    run(&config, false).expect("train");
+    let (policy, _) = load_policy(&epoch_dir(&config.out, 1)).expect("checkpoint");
+    let keys: Vec<String> = config.data.observations.clone();
+    let score = |label: f32| {
+        let folder = dir.path().join(format!("mistakes-{label}"));
+        std::fs::create_dir(&folder).expect("mkdir");
+        episode_with_mistakes(&folder, 24, 10..14, label);
+        let cache = prepare_cache(&folder, &keys, &mut |_| {}).expect("cache");
+        score_open_loop(&policy, &cache, &[0]).expect("open loop").remove(0)
+    };
+    let (a, b) = (score(-1.0), score(1.0));
+    // The mistakes' labels count for nothing: only the 20 taught steps are scored.
+    assert_eq!(a.steps, 20);
+    assert_eq!(a, OpenLoopScore { file: a.file.clone(), ..b.clone() });
+    assert!(a.worst_steps.iter().all(|&(t, _)| !(10..14).contains(&t)), "{:?}", a.worst_steps);
 }

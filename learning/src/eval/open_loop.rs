@@ -15,7 +15,8 @@ use crate::model::{Crop, Policy, observation_tensors};
 pub struct OpenLoopScore {
     /// The episode file.
     pub file: String,
-    /// Steps scored (every labelled action).
+    /// Steps scored: every step whose label was taught (a shown mistake, `taught` = 0, is stepped
+    /// through but not scored, as training leaves it out of the loss).
     pub steps: usize,
     /// Mean negative log-likelihood of the steps' labels (the intended action where recorded,
     /// else the applied one) under the policy's mixture.
@@ -41,7 +42,7 @@ pub fn score_open_loop(
 ) -> anyhow::Result<Vec<OpenLoopScore>> {
     let config = &policy.config().observations;
     let mut names: Vec<&str> = config.inputs.iter().map(|i| i.name.as_str()).collect();
-    names.push("actions");
+    names.extend(["actions", "taught"]);
     let keys = names.iter().map(|n| cache.key(n).cloned()).collect::<Result<Vec<_>, _>>()?;
     let mut scores = Vec::new();
     for &e in episodes {
@@ -59,7 +60,13 @@ pub fn score_open_loop(
             let step = Batch { batch: 1, seq_len: 1, keys: values };
             let inputs = observation_tensors(config, 1, |k| step.get(k), Crop::Centre, &Device::Cpu)?;
             let Some(KeyValues::F32(recorded)) = step.get("actions") else { anyhow::bail!("the cache has no actions") };
+            let Some(KeyValues::F32(taught)) = step.get("taught") else {
+                anyhow::bail!("the cache has no taught mask")
+            };
             let distribution = policy.step_distribution(&inputs, &mut state)?;
+            if taught[0] == 0.0 {
+                continue;
+            }
             let taken = Tensor::from_slice(recorded, (1, recorded.len()), &Device::Cpu)?;
             let step_nll = -f64::from(distribution.log_prob(&taken)?.to_vec1::<f32>()?[0]);
             nll += step_nll;
@@ -71,12 +78,13 @@ pub fn score_open_loop(
                 *err += f64::from((m - r).abs());
             }
         }
-        let n = episode.steps.max(1) as f64;
+        let scored = per_step.len();
+        let n = scored.max(1) as f64;
         per_step.sort_by(|a, b| b.1.total_cmp(&a.1));
         per_step.truncate(WORST_STEPS);
         scores.push(OpenLoopScore {
             file: episode.file.clone(),
-            steps: episode.steps as usize,
+            steps: scored,
             nll: nll / n,
             action_error: error.map(|e| e / n),
             mode_weight: weight / n,
