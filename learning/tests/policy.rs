@@ -119,13 +119,28 @@ fn a_slow_tier_updates_only_on_its_period_and_feeds_the_fast_tier() {
     let tiered = TieredRnn::new(5, &config, params.var_builder()).expect("tiered");
     let xs = Tensor::randn(0f64, 1.0, (1, 7, 5), &Device::Cpu).expect("xs");
     let window = tiered.forward_seq(&xs).expect("window");
-    // Step by step from the zero state gives the window's outputs.
-    let mut state = tiered.zero_state(1).expect("zero");
-    for t in 0..7 {
-        let out =
-            tiered.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("sq"), &mut state, false).expect("step");
-        assert!(max_abs_diff(&out, &window.narrow(1, t, 1).expect("t").squeeze(1).expect("sq")) < 1e-12);
-    }
+    // Step by step from the zero state gives the window's outputs (the window is one node per
+    // tier on the CPU).
+    let steps_agree = |tiered: &TieredRnn, window: &Tensor| {
+        let mut state = tiered.zero_state(1).expect("zero");
+        for t in 0..7 {
+            let out =
+                tiered.step(&xs.narrow(1, t, 1).expect("t").squeeze(1).expect("sq"), &mut state, false).expect("step");
+            assert!(max_abs_diff(&out, &window.narrow(1, t, 1).expect("t").squeeze(1).expect("sq")) < 1e-12);
+        }
+        assert!(max_abs_diff(window, &tiered.step_window(&xs).expect("stepped")) < 1e-12);
+    };
+    steps_agree(&tiered, &window);
+    // So does a fastest tier that updates every other step, its output held between.
+    let slower = TieredRnnConfig {
+        tiers: vec![TierConfig { hidden: 4, period: 2, horizon: 50 }, TierConfig { hidden: 3, period: 3, horizon: 5 }],
+        z_dim: 2,
+    };
+    let slower_params = Parameters::seeded(3, DType::F64, &Device::Cpu);
+    let slower = TieredRnn::new(5, &slower, slower_params.var_builder()).expect("tiered");
+    let held = slower.forward_seq(&xs).expect("window");
+    steps_agree(&slower, &held);
+    assert!(max_abs_diff(&held.narrow(1, 0, 1).expect("0"), &held.narrow(1, 1, 1).expect("1")) < 1e-12);
     // Changing the input at steps 1 and 2 changes nothing the slow tier sees until step 3, which
     // reads step 3 only: outputs at 0 are equal, and the slow tier's influence shows through z.
     let mut other = values(&xs);

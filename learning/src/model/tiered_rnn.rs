@@ -3,9 +3,11 @@
 //! features and the `z` vector last emitted by the tier above it (the next slower one); it then
 //! emits its own `z` for the tier below. The fastest tier's output is the network's.
 
-use candle_core::{D, Result, Tensor};
+use candle_core::{D, DType, Result, Tensor};
 use candle_nn::rnn::{LSTM, LSTMConfig, LSTMState, RNN as _};
 use candle_nn::{Linear, Module as _, VarBuilder, linear};
+
+use super::lstm_sequence::lstm_layer_sequence;
 
 /// One tier.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -43,6 +45,9 @@ impl TieredRnnConfig {
 #[derive(Clone, Debug)]
 struct Tier {
     lstm: LSTM,
+    /// `(weight_ih, weight_hh, bias_ih, bias_hh)`: the same variables as `lstm` (whose fields are
+    /// private), for the whole-window op.
+    weights: [Tensor; 4],
     /// To the tier below; none for the fastest tier.
     z: Option<Linear>,
     config: TierConfig,
@@ -81,8 +86,16 @@ impl TieredRnn {
                 let vb = vb.pp(format!("tier{i}"));
                 let input = in_dim + if i < top { config.z_dim } else { 0 };
                 let lstm = candle_nn::lstm(input, tier.hidden, LSTMConfig::default(), vb.pp("lstm"))?;
+                // Already made by `candle_nn::lstm`: these return the same variables.
+                let (h, vb_lstm) = (tier.hidden, vb.pp("lstm"));
+                let weights = [
+                    vb_lstm.get((4 * h, input), "weight_ih_l0")?,
+                    vb_lstm.get((4 * h, h), "weight_hh_l0")?,
+                    vb_lstm.get(4 * h, "bias_ih_l0")?,
+                    vb_lstm.get(4 * h, "bias_hh_l0")?,
+                ];
                 let z = if i > 0 { Some(linear(tier.hidden, config.z_dim, vb.pp("z"))?) } else { None };
-                Ok(Tier { lstm, z, config: tier })
+                Ok(Tier { lstm, weights, z, config: tier })
             })
             .collect::<Result<_>>()?;
         Ok(Self { tiers })
@@ -130,8 +143,44 @@ impl TieredRnn {
     }
 
     /// A window of features `[batch, steps, in_dim]` from the zero state → `[batch, steps,
-    /// out_dim]`.
+    /// out_dim]`. On the CPU each tier is one node over the steps it updates at
+    /// ([`lstm_layer_sequence`]): a tier reads only the features and the tier above it, so the
+    /// slowest runs first and each `z` is held for the tier below until its next update.
+    /// Elsewhere the tiers are stepped.
     pub fn forward_seq(&self, features: &Tensor) -> Result<Tensor> {
+        if !(features.device().is_cpu() && matches!(features.dtype(), DType::F32 | DType::F64)) {
+            return self.step_window(features);
+        }
+        let steps = features.dim(1)?;
+        let device = features.device();
+        // Indices into a tier's updates of the last one at or before each of `at`.
+        let last_update =
+            |at: &[u32], period: usize| Tensor::new(at.iter().map(|&t| t / period as u32).collect::<Vec<_>>(), device);
+        let mut above: Option<(Tensor, usize)> = None;
+        for tier in self.tiers.iter().rev() {
+            let period = tier.config.period;
+            let updates: Vec<u32> = (0..steps as u32).step_by(period).collect();
+            let mut input = features.index_select(&Tensor::new(updates.as_slice(), device)?, 1)?;
+            if let Some((z, above_period)) = &above {
+                input = Tensor::cat(&[&input, &z.index_select(&last_update(&updates, *above_period)?, 1)?], D::Minus1)?;
+            }
+            let [w_ih, w_hh, b_ih, b_hh] = &tier.weights;
+            let hidden = lstm_layer_sequence(&input, w_ih, w_hh, &(b_ih + b_hh)?)?;
+            match &tier.z {
+                Some(z) => above = Some((z.forward(&hidden)?, period)),
+                // The fastest tier, last: its output held between its updates.
+                None if period == 1 => return Ok(hidden),
+                None => {
+                    let every: Vec<u32> = (0..steps as u32).collect();
+                    return hidden.index_select(&last_update(&every, period)?, 1);
+                }
+            }
+        }
+        candle_core::bail!("a TieredRNN without a fastest tier")
+    }
+
+    /// [`TieredRnn::forward_seq`] by stepping every tier (any device).
+    pub fn step_window(&self, features: &Tensor) -> Result<Tensor> {
         let (batch, steps, _) = features.dims3()?;
         let mut state = self.zero_state(batch)?;
         let outputs = (0..steps)
