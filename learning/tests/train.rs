@@ -341,3 +341,14 @@ fn open_loop_scores_leave_shown_mistakes_out() {
     assert_eq!(a, OpenLoopScore { file: a.file.clone(), ..b.clone() });
     assert!(a.worst_steps.iter().all(|&(t, _)| !(10..14).contains(&t)), "{:?}", a.worst_steps);
 }
+
+#[test]
+fn the_recipes_are_configs_and_the_second_stage_starts_from_the_first() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("recipes");
+    let first = TrainConfig::load(&dir.join("table-setup-bc-rnn.toml")).expect("first stage");
+    let second = TrainConfig::load(&dir.join("table-setup-bc-rnn-finetune.toml")).expect("second stage");
+    assert_eq!(second.init, Some(epoch_dir(&first.out, first.optim.epochs)));
+    assert_eq!((&second.dataset, &second.data, &second.model), (&first.dataset, &first.data, &first.model));
+    assert_eq!((&second.algorithm, second.seed), (&first.algorithm, first.seed));
+    assert!(second.optim.lr < first.optim.lr && second.optim.ema_decay > 0.0);
+}
