@@ -9,25 +9,32 @@ use momart_learning::train::{
     TRAINED_WEIGHTS, TrainConfig, TrainProgress, epoch_dir, load_policy, prepare_cache, saved_epochs, train,
 };
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
-use momart_sim::{Env, EnvConfig, Layout, ObservationSpec, exercise_action};
+use momart_sim::{Action, Env, EnvConfig, Layout, ObservationSpec, exercise_action};
 
 /// `episodes` short episodes of the exercise actions, without cameras, marked successful so that
 /// training takes them.
 fn dataset(dir: &Path, episodes: u32, steps: u32) {
     for i in 0..episodes {
-        let mut config = EnvConfig::new("lift-bowl");
-        config.observe = ObservationSpec::PROPRIO_ONLY;
-        let mut env = Env::new(config, u64::from(i)).expect("env");
-        let first = env.observe();
-        let mut writer = EpisodeWriter::create(&dir.join(format!("episode-{i}.mcap")), &env, Source::Expert, &first)
-            .expect("writer");
-        for s in 0..steps {
-            let action = exercise_action(s + 5 * i);
-            let outcome = env.step(&action).expect("step");
-            writer.record(&env, &action, None, &outcome).expect("record");
-        }
-        writer.finish(&env, true).expect("finish");
+        exercise_episode(&dir.join(format!("episode-{i}.mcap")), i, 5 * i, steps, |_| None);
     }
+}
+
+/// One episode, without cameras, marked successful: `steps` exercise actions from the
+/// `first`-th, the env seeded `seed`. Where `mistake(s)` gives a label, step `s` is recorded as a
+/// shown mistake with that label (the applied action, so what is observed, stays the exercise's).
+fn exercise_episode(path: &Path, seed: u32, first: u32, steps: u32, mistake: impl Fn(u32) -> Option<Action>) {
+    let mut config = EnvConfig::new("lift-bowl");
+    config.observe = ObservationSpec::PROPRIO_ONLY;
+    let mut env = Env::new(config, u64::from(seed)).expect("env");
+    let observed = env.observe();
+    let mut writer = EpisodeWriter::create(path, &env, Source::Expert, &observed).expect("writer");
+    for s in 0..steps {
+        let action = exercise_action(first + s);
+        let outcome = env.step(&action).expect("step");
+        let label = mistake(s);
+        writer.record_labelled(&env, &action, label.as_ref(), label.is_some(), None, &outcome).expect("record");
+    }
+    writer.finish(&env, true).expect("finish");
 }
 
 fn tiny_config(dataset: &Path, out: &Path, epochs: usize) -> TrainConfig {
@@ -298,25 +305,6 @@ fn a_recurrent_policy_fits_one_episode_almost_deterministically() {
     assert!(score_open_loop(&load_policy(&epoch_dir(&config.out, 8)).expect("p").0, &cache, &[5]).is_err());
 }
 
-/// One episode of `steps` exercise steps whose steps `mistakes` are recorded as shown mistakes
-/// labelled with every entry `label` (the applied actions, so the observations, are the same
-/// whatever `label` is).
-fn episode_with_mistakes(dir: &Path, steps: u32, mistakes: std::ops::Range<u32>, label: f32) {
-    let mut config = EnvConfig::new("lift-bowl");
-    config.observe = ObservationSpec::PROPRIO_ONLY;
-    let mut env = Env::new(config, 0).expect("env");
-    let first = env.observe();
-    let mut writer = EpisodeWriter::create(&dir.join("episode-0.mcap"), &env, Source::Expert, &first).expect("writer");
-    let wrong = momart_sim::Action::new([label; momart_sim::ACTION_DIM]).expect("action");
-    for s in 0..steps {
-        let action = exercise_action(s);
-        let outcome = env.step(&action).expect("step");
-        let mistake = mistakes.contains(&s);
-        writer.record_labelled(&env, &action, mistake.then_some(&wrong), mistake, None, &outcome).expect("record");
-    }
-    writer.finish(&env, true).expect("finish");
-}
-
 #[test]
 fn open_loop_scores_leave_shown_mistakes_out() {
     let dir = tempfile::tempdir().expect("tmp");
@@ -331,7 +319,8 @@ fn open_loop_scores_leave_shown_mistakes_out() {
     let score = |label: f32| {
         let folder = dir.path().join(format!("mistakes-{label}"));
         std::fs::create_dir(&folder).expect("mkdir");
-        episode_with_mistakes(&folder, 24, 10..14, label);
+        let wrong = Action::new([label; momart_sim::ACTION_DIM]).expect("action");
+        exercise_episode(&folder.join("episode-0.mcap"), 0, 0, 24, |s| (10..14).contains(&s).then_some(wrong));
         let cache = prepare_cache(&folder, &keys, &mut |_| {}).expect("cache");
         score_open_loop(&policy, &cache, &[0]).expect("open loop").remove(0)
     };

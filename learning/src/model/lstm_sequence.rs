@@ -232,6 +232,40 @@ fn gradients<T: WithDType + nalgebra::RealField>(
     })
 }
 
+/// Whether [`lstm_layer_sequence`] can take `xs`: a CPU tensor of f32 or f64 (elsewhere the
+/// layers are stepped).
+pub(super) fn runs_as_one_node(xs: &Tensor) -> bool {
+    xs.device().is_cpu() && matches!(xs.dtype(), DType::F32 | DType::F64)
+}
+
+/// One layer's variables under PyTorch's names (`weight_ih_l{k}`, `weight_hh_l{k}`,
+/// `bias_ih_l{k}`, `bias_hh_l{k}`): the same ones `candle_nn::lstm` made (its fields are
+/// private), for the whole-window op.
+#[derive(Clone, Debug)]
+pub(super) struct LstmLayerWeights {
+    w_ih: Tensor,
+    w_hh: Tensor,
+    b_ih: Tensor,
+    b_hh: Tensor,
+}
+
+impl LstmLayerWeights {
+    /// Layer `k`'s variables under `vb`, reading `input` features into `hidden` units.
+    pub(super) fn get(vb: &candle_nn::VarBuilder<'_>, k: usize, input: usize, hidden: usize) -> Result<Self> {
+        Ok(Self {
+            w_ih: vb.get((4 * hidden, input), &format!("weight_ih_l{k}"))?,
+            w_hh: vb.get((4 * hidden, hidden), &format!("weight_hh_l{k}"))?,
+            b_ih: vb.get(4 * hidden, &format!("bias_ih_l{k}"))?,
+            b_hh: vb.get(4 * hidden, &format!("bias_hh_l{k}"))?,
+        })
+    }
+
+    /// The layer over a window from the zero state ([`lstm_layer_sequence`]).
+    pub(super) fn forward_window(&self, xs: &Tensor) -> Result<Tensor> {
+        lstm_layer_sequence(xs, &self.w_ih, &self.w_hh, &(&self.b_ih + &self.b_hh)?)
+    }
+}
+
 /// One layer over `xs` `[batch, steps, in]` from the zero state → its hidden states `[batch,
 /// steps, hidden]`, on the CPU (f32 or f64).
 pub fn lstm_layer_sequence(xs: &Tensor, w_ih: &Tensor, w_hh: &Tensor, bias: &Tensor) -> Result<Tensor> {

@@ -1,19 +1,18 @@
 //! A stack of LSTM layers (PyTorch's layout and names: `weight_ih_l{k}`, gates input, forget,
 //! cell, output), run over sequences for training and step by step at rollout.
 
-use candle_core::{DType, IndexOp as _, Result, Tensor};
+use candle_core::{IndexOp as _, Result, Tensor};
 use candle_nn::VarBuilder;
 use candle_nn::rnn::{LSTM, LSTMConfig, LSTMState, RNN as _};
 
-use super::lstm_sequence::lstm_layer_sequence;
+use super::lstm_sequence::{LstmLayerWeights, runs_as_one_node};
 
 /// A multi-layer LSTM.
 #[derive(Clone, Debug)]
 pub struct StackedLstm {
     layers: Vec<LSTM>,
-    /// Each layer's `(weight_ih, weight_hh, bias_ih, bias_hh)`: the same variables as `layers`
-    /// (whose fields are private), for the whole-window op.
-    weights: Vec<[Tensor; 4]>,
+    /// The same variables as `layers`, for the whole-window op.
+    weights: Vec<LstmLayerWeights>,
     hidden: usize,
 }
 
@@ -28,13 +27,8 @@ impl StackedLstm {
             let config = LSTMConfig { layer_idx: k, ..LSTMConfig::default() };
             let input = if k == 0 { in_dim } else { hidden };
             lstms.push(candle_nn::lstm(input, hidden, config, vb.clone())?);
-            // Already made by `candle_nn::lstm`: these return the same variables.
-            weights.push([
-                vb.get((4 * hidden, input), &format!("weight_ih_l{k}"))?,
-                vb.get((4 * hidden, hidden), &format!("weight_hh_l{k}"))?,
-                vb.get(4 * hidden, &format!("bias_ih_l{k}"))?,
-                vb.get(4 * hidden, &format!("bias_hh_l{k}"))?,
-            ]);
+            // Already made by `candle_nn::lstm`: these are the same variables.
+            weights.push(LstmLayerWeights::get(&vb, k, input, hidden)?);
         }
         Ok(Self { layers: lstms, weights, hidden })
     }
@@ -63,12 +57,12 @@ impl StackedLstm {
 
     /// A training window `xs` `[batch, steps, in_dim]` from the zero state → the top layer's
     /// outputs `[batch, steps, hidden]`. On the CPU each layer is one node
-    /// ([`lstm_layer_sequence`]); elsewhere the layers are stepped.
+    /// ([`LstmLayerWeights::forward_window`]); elsewhere the layers are stepped.
     pub fn forward_window(&self, xs: &Tensor) -> Result<Tensor> {
-        if xs.device().is_cpu() && matches!(xs.dtype(), DType::F32 | DType::F64) {
+        if runs_as_one_node(xs) {
             let mut input = xs.clone();
-            for [w_ih, w_hh, b_ih, b_hh] in &self.weights {
-                input = lstm_layer_sequence(&input, w_ih, w_hh, &(b_ih + b_hh)?)?;
+            for layer in &self.weights {
+                input = layer.forward_window(&input)?;
             }
             return Ok(input);
         }

@@ -3,11 +3,11 @@
 //! features and the `z` vector last emitted by the tier above it (the next slower one); it then
 //! emits its own `z` for the tier below. The fastest tier's output is the network's.
 
-use candle_core::{D, DType, Result, Tensor};
+use candle_core::{D, Result, Tensor};
 use candle_nn::rnn::{LSTM, LSTMConfig, LSTMState, RNN as _};
 use candle_nn::{Linear, Module as _, VarBuilder, linear};
 
-use super::lstm_sequence::lstm_layer_sequence;
+use super::lstm_sequence::{LstmLayerWeights, runs_as_one_node};
 
 /// One tier.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -45,9 +45,8 @@ impl TieredRnnConfig {
 #[derive(Clone, Debug)]
 struct Tier {
     lstm: LSTM,
-    /// `(weight_ih, weight_hh, bias_ih, bias_hh)`: the same variables as `lstm` (whose fields are
-    /// private), for the whole-window op.
-    weights: [Tensor; 4],
+    /// The same variables as `lstm`, for the whole-window op.
+    weights: LstmLayerWeights,
     /// To the tier below; none for the fastest tier.
     z: Option<Linear>,
     config: TierConfig,
@@ -86,14 +85,8 @@ impl TieredRnn {
                 let vb = vb.pp(format!("tier{i}"));
                 let input = in_dim + if i < top { config.z_dim } else { 0 };
                 let lstm = candle_nn::lstm(input, tier.hidden, LSTMConfig::default(), vb.pp("lstm"))?;
-                // Already made by `candle_nn::lstm`: these return the same variables.
-                let (h, vb_lstm) = (tier.hidden, vb.pp("lstm"));
-                let weights = [
-                    vb_lstm.get((4 * h, input), "weight_ih_l0")?,
-                    vb_lstm.get((4 * h, h), "weight_hh_l0")?,
-                    vb_lstm.get(4 * h, "bias_ih_l0")?,
-                    vb_lstm.get(4 * h, "bias_hh_l0")?,
-                ];
+                // Already made by `candle_nn::lstm`: these are the same variables.
+                let weights = LstmLayerWeights::get(&vb.pp("lstm"), 0, input, tier.hidden)?;
                 let z = if i > 0 { Some(linear(tier.hidden, config.z_dim, vb.pp("z"))?) } else { None };
                 Ok(Tier { lstm, weights, z, config: tier })
             })
@@ -144,11 +137,11 @@ impl TieredRnn {
 
     /// A window of features `[batch, steps, in_dim]` from the zero state → `[batch, steps,
     /// out_dim]`. On the CPU each tier is one node over the steps it updates at
-    /// ([`lstm_layer_sequence`]): a tier reads only the features and the tier above it, so the
+    /// ([`LstmLayerWeights::forward_window`]): a tier reads only the features and the tier above it, so the
     /// slowest runs first and each `z` is held for the tier below until its next update.
     /// Elsewhere the tiers are stepped.
     pub fn forward_seq(&self, features: &Tensor) -> Result<Tensor> {
-        if !(features.device().is_cpu() && matches!(features.dtype(), DType::F32 | DType::F64)) {
+        if !runs_as_one_node(features) {
             return self.step_window(features);
         }
         let steps = features.dim(1)?;
@@ -164,8 +157,7 @@ impl TieredRnn {
             if let Some((z, above_period)) = &above {
                 input = Tensor::cat(&[&input, &z.index_select(&last_update(&updates, *above_period)?, 1)?], D::Minus1)?;
             }
-            let [w_ih, w_hh, b_ih, b_hh] = &tier.weights;
-            let hidden = lstm_layer_sequence(&input, w_ih, w_hh, &(b_ih + b_hh)?)?;
+            let hidden = tier.weights.forward_window(&input)?;
             match &tier.z {
                 Some(z) => above = Some((z.forward(&hidden)?, period)),
                 // The fastest tier, last: its output held between its updates.
