@@ -122,6 +122,31 @@ fn the_cache_holds_every_step_as_the_episode_files_do_and_pads_past_the_end() {
 }
 
 #[test]
+fn caches_built_at_once_into_one_file_leave_it_whole() {
+    let dir = tempfile::tempdir().expect("tmp");
+    dataset(dir.path());
+    let alone = dir.path().join("alone.cache");
+    build_cache(dir.path(), &alone, &CacheSelection { all: true, keys: None }, |_| {}).expect("cache");
+    // As two trainings started together on one dataset do.
+    let out = dir.path().join("train.cache");
+    std::thread::scope(|s| {
+        let builds: Vec<_> = (0..2)
+            .map(|_| s.spawn(|| build_cache(dir.path(), &out, &CacheSelection { all: true, keys: None }, |_| {})))
+            .collect();
+        for build in builds {
+            build.join().expect("thread").expect("each build succeeds");
+        }
+    });
+    assert_eq!(std::fs::read(&out).expect("read"), std::fs::read(&alone).expect("read"));
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .filter(|name| name.contains("partial"))
+        .collect();
+    assert!(left.is_empty(), "no partial file is left: {left:?}");
+}
+
+#[test]
 fn splits_are_by_episode_and_batches_have_the_asked_shape() {
     let dir = tempfile::tempdir().expect("tmp");
     dataset(dir.path());

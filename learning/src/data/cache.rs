@@ -285,9 +285,12 @@ pub fn build_cache(
         }
         data_start = (MAGIC.len() as u64 + 12 + json.len() as u64).div_ceil(ALIGN) * ALIGN;
     };
-    let partial = out.with_extension("partial");
-    let file = File::create(&partial).map_err(io("cannot create", &partial))?;
-    file.write_all_at(&head_bytes(&json, data_start), 0).map_err(io("cannot write", &partial))?;
+    // A name of this build's own: two trainings started on one dataset each build theirs, and
+    // the last rename wins with a whole file (one shared name had them write into each other's).
+    let written = PartialFile(out.with_extension(format!("partial-{}-{}", std::process::id(), next_build_number())));
+    let partial = &written.0;
+    let file = File::create(partial).map_err(io("cannot create", partial))?;
+    file.write_all_at(&head_bytes(&json, data_start), 0).map_err(io("cannot write", partial))?;
     let mut first = Some(first);
     let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
     for (episode, entry) in header.episodes.iter().zip(&entries) {
@@ -324,7 +327,7 @@ pub fn build_cache(
                 }
                 let bytes = key_bytes(array);
                 file.write_all_at(&bytes, key.offset + (episode.first + start as u64) * key.frame_bytes)
-                    .map_err(io("cannot write", &partial))?;
+                    .map_err(io("cannot write", partial))?;
             }
             for (&i, stats) in derived.iter().zip(&mut derived_stats) {
                 if let KeyValues::F32(values) = &arrays[i].values {
@@ -341,13 +344,29 @@ pub fn build_cache(
         if (MAGIC.len() + 12 + json.len()) as u64 > data_start {
             return Err(DataError::Usage("the cache header outgrew the room reserved for it".into()));
         }
-        file.write_all_at(&head_bytes(&json, data_start), 0).map_err(io("cannot write", &partial))?;
+        file.write_all_at(&head_bytes(&json, data_start), 0).map_err(io("cannot write", partial))?;
     }
     let end = header.keys.last().map_or(data_start, |k| k.offset + k.frame_bytes * total);
-    file.set_len(end).map_err(io("cannot write", &partial))?;
-    file.sync_all().map_err(io("cannot sync", &partial))?;
-    std::fs::rename(&partial, out).map_err(io("cannot rename", &partial))?;
+    file.set_len(end).map_err(io("cannot write", partial))?;
+    file.sync_all().map_err(io("cannot sync", partial))?;
+    std::fs::rename(partial, out).map_err(io("cannot rename", partial))?;
     Ok(header)
+}
+
+/// A cache being written, removed if the build stops before its rename (hundreds of MB).
+struct PartialFile(std::path::PathBuf);
+
+impl Drop for PartialFile {
+    fn drop(&mut self) {
+        // Gone already after the rename.
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Builds started by this process, told apart within it.
+fn next_build_number() -> u64 {
+    static BUILDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    BUILDS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 impl DatasetCache {
