@@ -113,7 +113,10 @@ fn the_resnet18_trunk_reduces_by_32_with_512_channels_in_both_modes() {
 fn a_slow_tier_updates_only_on_its_period_and_feeds_the_fast_tier() {
     let params = Parameters::seeded(2, DType::F64, &Device::Cpu);
     let config = TieredRnnConfig {
-        tiers: vec![TierConfig { hidden: 4, period: 1, horizon: 50 }, TierConfig { hidden: 3, period: 3, horizon: 5 }],
+        tiers: vec![
+            TierConfig { hidden: 4, layers: 1, period: 1, horizon: 50 },
+            TierConfig { hidden: 3, layers: 1, period: 3, horizon: 5 },
+        ],
         z_dim: 2,
     };
     let tiered = TieredRnn::new(5, &config, params.var_builder()).expect("tiered");
@@ -131,9 +134,13 @@ fn a_slow_tier_updates_only_on_its_period_and_feeds_the_fast_tier() {
         assert!(max_abs_diff(window, &tiered.step_window(&xs).expect("stepped")) < 1e-12);
     };
     steps_agree(&tiered, &window);
-    // So does a fastest tier that updates every other step, its output held between.
+    // So do tiers of two layers, with a fastest tier that updates every other step, its output
+    // held between.
     let slower = TieredRnnConfig {
-        tiers: vec![TierConfig { hidden: 4, period: 2, horizon: 50 }, TierConfig { hidden: 3, period: 3, horizon: 5 }],
+        tiers: vec![
+            TierConfig { hidden: 4, layers: 2, period: 2, horizon: 50 },
+            TierConfig { hidden: 3, layers: 2, period: 3, horizon: 5 },
+        ],
         z_dim: 2,
     };
     let slower_params = Parameters::seeded(3, DType::F64, &Device::Cpu);
@@ -192,8 +199,8 @@ fn gradients_of_bc_bc_rnn_and_bc_tiered_rnn_match_finite_differences() {
         CoreConfig::Rnn { hidden: 4, layers: 2, horizon: 50 },
         CoreConfig::TieredRnn(TieredRnnConfig {
             tiers: vec![
-                TierConfig { hidden: 4, period: 1, horizon: 50 },
-                TierConfig { hidden: 3, period: 2, horizon: 5 },
+                TierConfig { hidden: 4, layers: 2, period: 1, horizon: 50 },
+                TierConfig { hidden: 3, layers: 1, period: 2, horizon: 5 },
             ],
             z_dim: 2,
         }),

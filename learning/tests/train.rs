@@ -117,6 +117,18 @@ fn presets_merge_with_the_file_and_bad_settings_are_refused() {
     assert!(typo.to_string().contains("learning_rate"), "{typo}");
     let long = TrainConfig::parse("[model]\nrnn_horizon = 50\n").expect_err("horizon past the window");
     assert!(long.to_string().contains("rnn_horizon"), "{long}");
+    // A tier written before tiers had layers (a stored run's config) has one; none is refused.
+    let tiers = |layers: &str| {
+        format!(
+            "algorithm = \"bc-tiered-rnn\"\n[model]\ntiers = [{{ hidden = 8, {layers} period = 1, horizon = 10 }}, \
+             {{ hidden = 4, period = 5, horizon = 2 }}]\n"
+        )
+    };
+    let old = TrainConfig::parse(&tiers("")).expect("tiers without layers");
+    assert_eq!(old.model.tiers.iter().map(|t| t.layers).collect::<Vec<_>>(), [1, 1]);
+    assert_eq!(TrainConfig::parse(&tiers("layers = 2,")).expect("two layers").model.tiers[0].layers, 2);
+    let none = TrainConfig::parse(&tiers("layers = 0,")).expect_err("a tier without layers");
+    assert!(none.to_string().contains("tier 0: layers must be at least 1"), "{none}");
     // The config a checkpoint stores reads back as itself.
     assert_eq!(TrainConfig::parse(&paper.to_toml().expect("toml")).expect("again"), paper);
     // robomimic's step decay: the rate falls after each named epoch, as MultiStepLR stepped once

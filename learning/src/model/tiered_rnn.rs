@@ -1,19 +1,25 @@
 //! The paper's TieredRNN (section 4.2): tiers of LSTMs with their own periods. At step `t` (from
 //! the last reset) tier `i` updates only when `t` is a multiple of its period, reading the step's
 //! features and the `z` vector last emitted by the tier above it (the next slower one); it then
-//! emits its own `z` for the tier below. The fastest tier's output is the network's.
+//! emits its own `z` for the tier below. The fastest tier's output is the network's. A tier is a
+//! stack of LSTM layers, as the BC-RNN's LSTM is.
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::rnn::{LSTM, LSTMConfig, LSTMState, RNN as _};
 use candle_nn::{Linear, Module as _, VarBuilder, linear};
 
-use super::lstm_sequence::{LstmLayerWeights, runs_as_one_node};
+use super::lstm_sequence::runs_as_one_node;
+use super::recurrent::{LstmStates, StackedLstm};
 
 /// One tier.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct TierConfig {
-    /// LSTM units (paper: 1000 for the fastest tier, 400 for the slow one).
+    /// LSTM units per layer (paper: 1000 for the fastest tier, 400 for the slow one).
     pub hidden: usize,
+    /// Stacked LSTM layers. The paper does not say; 2, robomimic's BC-RNN's, is what keeps its
+    /// TieredRNN's LSTM weights "roughly" its BC-RNN's count (about 16 M against 19 M; one layer a tier
+    /// would be 7 M). Configs written before tiers had layers have one.
+    #[serde(default = "one_layer")]
+    pub layers: usize,
     /// Steps between updates (paper: 1 and 10).
     pub period: usize,
     /// Updates after which the tier's state is reset at rollout (paper: 50 and 5).
@@ -34,19 +40,21 @@ impl TieredRnnConfig {
     pub fn paper() -> Self {
         Self {
             tiers: vec![
-                TierConfig { hidden: 1000, period: 1, horizon: 50 },
-                TierConfig { hidden: 400, period: 10, horizon: 5 },
+                TierConfig { hidden: 1000, layers: 2, period: 1, horizon: 50 },
+                TierConfig { hidden: 400, layers: 2, period: 10, horizon: 5 },
             ],
             z_dim: 32,
         }
     }
 }
 
+fn one_layer() -> usize {
+    1
+}
+
 #[derive(Clone, Debug)]
 struct Tier {
-    lstm: LSTM,
-    /// The same variables as `lstm`, for the whole-window op.
-    weights: LstmLayerWeights,
+    lstm: StackedLstm,
     /// To the tier below; none for the fastest tier.
     z: Option<Linear>,
     config: TierConfig,
@@ -58,10 +66,11 @@ pub struct TieredRnn {
     tiers: Vec<Tier>,
 }
 
-/// The recurrent state of each tier, its last `z`, and the steps since the last reset.
+/// The recurrent state of each tier, its last output and `z`, and the steps since the last reset.
 #[derive(Clone, Debug)]
 pub struct TieredState {
-    states: Vec<LSTMState>,
+    states: Vec<LstmStates>,
+    outputs: Vec<Option<Tensor>>,
     zs: Vec<Option<Tensor>>,
     updates: Vec<usize>,
     step: usize,
@@ -76,6 +85,9 @@ impl TieredRnn {
         if config.tiers.windows(2).any(|w| w[0].period >= w[1].period) || config.tiers[0].period == 0 {
             candle_core::bail!("tier periods must increase from the first tier, which updates every step or less often")
         }
+        if config.tiers.iter().any(|t| t.layers == 0) {
+            candle_core::bail!("a tier needs at least one LSTM layer")
+        }
         let top = config.tiers.len() - 1;
         let tiers = config
             .tiers
@@ -84,11 +96,9 @@ impl TieredRnn {
             .map(|(i, &tier)| {
                 let vb = vb.pp(format!("tier{i}"));
                 let input = in_dim + if i < top { config.z_dim } else { 0 };
-                let lstm = candle_nn::lstm(input, tier.hidden, LSTMConfig::default(), vb.pp("lstm"))?;
-                // Already made by `candle_nn::lstm`: these are the same variables.
-                let weights = LstmLayerWeights::get(&vb.pp("lstm"), 0, input, tier.hidden)?;
+                let lstm = StackedLstm::new(input, tier.hidden, tier.layers, vb.pp("lstm"))?;
                 let z = if i > 0 { Some(linear(tier.hidden, config.z_dim, vb.pp("z"))?) } else { None };
-                Ok(Tier { lstm, weights, z, config: tier })
+                Ok(Tier { lstm, z, config: tier })
             })
             .collect::<Result<_>>()?;
         Ok(Self { tiers })
@@ -103,6 +113,7 @@ impl TieredRnn {
     pub fn zero_state(&self, batch: usize) -> Result<TieredState> {
         Ok(TieredState {
             states: self.tiers.iter().map(|t| t.lstm.zero_state(batch)).collect::<Result<_>>()?,
+            outputs: vec![None; self.tiers.len()],
             zs: vec![None; self.tiers.len()],
             updates: vec![0; self.tiers.len()],
             step: 0,
@@ -125,14 +136,19 @@ impl TieredRnn {
                 Some(z) => Tensor::cat(&[features, z], D::Minus1)?,
                 None => features.clone(),
             };
-            state.states[i] = tier.lstm.step(&input, &state.states[i])?;
+            let (output, next) = tier.lstm.step(&input, &state.states[i])?;
+            state.states[i] = next;
             state.updates[i] += 1;
             if let Some(z) = &tier.z {
-                state.zs[i] = Some(z.forward(state.states[i].h())?);
+                state.zs[i] = Some(z.forward(&output)?);
             }
+            state.outputs[i] = Some(output);
         }
         state.step += 1;
-        Ok(state.states[0].h().clone())
+        match &state.outputs[0] {
+            Some(output) => Ok(output.clone()),
+            None => candle_core::bail!("the fastest tier has not updated since the state was made"),
+        }
     }
 
     /// A window of features `[batch, steps, in_dim]` from the zero state → `[batch, steps,
@@ -157,7 +173,7 @@ impl TieredRnn {
             if let Some((z, above_period)) = &above {
                 input = Tensor::cat(&[&input, &z.index_select(&last_update(&updates, *above_period)?, 1)?], D::Minus1)?;
             }
-            let hidden = tier.weights.forward_window(&input)?;
+            let hidden = tier.lstm.forward_window(&input)?;
             match &tier.z {
                 Some(z) => above = Some((z.forward(&hidden)?, period)),
                 // The fastest tier, last: its output held between its updates.

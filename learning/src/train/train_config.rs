@@ -245,8 +245,8 @@ impl TrainConfig {
                 } else {
                     // Within the 10-step windows, as the LSTM's reset is.
                     vec![
-                        TierConfig { hidden: 300, period: 1, horizon: 10 },
-                        TierConfig { hidden: 100, period: 5, horizon: 2 },
+                        TierConfig { hidden: 300, layers: 1, period: 1, horizon: 10 },
+                        TierConfig { hidden: 100, layers: 1, period: 5, horizon: 2 },
                     ]
                 },
                 tier_z_dim: 32,
@@ -347,6 +347,7 @@ impl TrainConfig {
                         t.period,
                         t.horizon
                     );
+                    anyhow::ensure!(t.layers > 0, "tier {i}: layers must be at least 1");
                 }
             }
         }
