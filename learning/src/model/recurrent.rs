@@ -22,6 +22,9 @@ pub type LstmStates = Vec<LSTMState>;
 impl StackedLstm {
     /// `layers` LSTM layers of `hidden` units reading `in_dim` features.
     pub fn new(in_dim: usize, hidden: usize, layers: usize, vb: VarBuilder<'_>) -> Result<Self> {
+        if layers == 0 {
+            candle_core::bail!("an LSTM needs at least one layer")
+        }
         let (mut lstms, mut weights) = (Vec::new(), Vec::new());
         for k in 0..layers {
             let config = LSTMConfig { layer_idx: k, ..LSTMConfig::default() };

@@ -66,11 +66,10 @@ pub struct TieredRnn {
     tiers: Vec<Tier>,
 }
 
-/// The recurrent state of each tier, its last output and `z`, and the steps since the last reset.
+/// The recurrent state of each tier, its last `z`, and the steps since the last reset.
 #[derive(Clone, Debug)]
 pub struct TieredState {
     states: Vec<LstmStates>,
-    outputs: Vec<Option<Tensor>>,
     zs: Vec<Option<Tensor>>,
     updates: Vec<usize>,
     step: usize,
@@ -84,9 +83,6 @@ impl TieredRnn {
         }
         if config.tiers.windows(2).any(|w| w[0].period >= w[1].period) || config.tiers[0].period == 0 {
             candle_core::bail!("tier periods must increase from the first tier, which updates every step or less often")
-        }
-        if config.tiers.iter().any(|t| t.layers == 0) {
-            candle_core::bail!("a tier needs at least one LSTM layer")
         }
         let top = config.tiers.len() - 1;
         let tiers = config
@@ -113,7 +109,6 @@ impl TieredRnn {
     pub fn zero_state(&self, batch: usize) -> Result<TieredState> {
         Ok(TieredState {
             states: self.tiers.iter().map(|t| t.lstm.zero_state(batch)).collect::<Result<_>>()?,
-            outputs: vec![None; self.tiers.len()],
             zs: vec![None; self.tiers.len()],
             updates: vec![0; self.tiers.len()],
             step: 0,
@@ -142,18 +137,18 @@ impl TieredRnn {
             if let Some(z) = &tier.z {
                 state.zs[i] = Some(z.forward(&output)?);
             }
-            state.outputs[i] = Some(output);
         }
         state.step += 1;
-        match &state.outputs[0] {
-            Some(output) => Ok(output.clone()),
-            None => candle_core::bail!("the fastest tier has not updated since the state was made"),
+        // The fastest tier's top layer, held between its updates.
+        match state.states[0].last() {
+            Some(top) => Ok(top.h().clone()),
+            None => candle_core::bail!("a tier without layers"),
         }
     }
 
     /// A window of features `[batch, steps, in_dim]` from the zero state → `[batch, steps,
-    /// out_dim]`. On the CPU each tier is one node over the steps it updates at
-    /// ([`LstmLayerWeights::forward_window`]): a tier reads only the features and the tier above it, so the
+    /// out_dim]`. On the CPU each tier's layers are one node each over the steps it updates at
+    /// ([`StackedLstm::forward_window`]): a tier reads only the features and the tier above it, so the
     /// slowest runs first and each `z` is held for the tier below until its next update.
     /// Elsewhere the tiers are stepped.
     pub fn forward_seq(&self, features: &Tensor) -> Result<Tensor> {
