@@ -243,10 +243,12 @@ impl TrainConfig {
                 tiers: if paper {
                     TieredRnnConfig::paper().tiers
                 } else {
-                    // Within the 10-step windows, as the LSTM's reset is.
+                    // Within the 10-step windows, as the LSTM's reset is. Two layers a tier: on
+                    // Table Setup from Dishwasher they doubled one layer's success (docs/learning.md,
+                    // session 24), and one layer of 300 / 100 never passed 13%.
                     vec![
-                        TierConfig { hidden: 300, layers: 1, period: 1, horizon: 10 },
-                        TierConfig { hidden: 100, layers: 1, period: 5, horizon: 2 },
+                        TierConfig { hidden: 400, layers: 2, period: 1, horizon: 10 },
+                        TierConfig { hidden: 100, layers: 2, period: 5, horizon: 2 },
                     ]
                 },
                 tier_z_dim: 32,
