@@ -299,7 +299,7 @@ fn train_quietly(
 
 #[test]
 fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_catches_a_failing_policy() {
-    use momart_learning::data::{CacheSelection, DatasetCache, build_cache};
+    use momart_learning::data::{CacheSelection, DatasetCache, GoalPairSampler, build_cache};
     use momart_learning::eval::{
         ErrorSignal, InterventionConfig, ModeChoice, RolloutSettings, Verdict, evaluate_detection, score_episodes,
     };
@@ -307,7 +307,7 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
         BinaryActions, CoreConfig, GmmConfig, ImageTrunk, InputKind, ObservationEncoderConfig, ObservationInput,
         Policy, PolicyConfig,
     };
-    use momart_learning::train::{epoch_dir, open_detector};
+    use momart_learning::train::{epoch_dir, open_detector, pair_tensors};
     let tmp = tempfile::tempdir().expect("tmp");
     let (train_dir, probe_dir) = (tmp.path().join("train"), tmp.path().join("probe"));
     std::fs::create_dir_all(&train_dir).expect("dir");
@@ -365,6 +365,22 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     let (held_out, perturbed) = (scores[0].mean(r), scores[1].mean(r));
     // Measured: 0.023 and 0.047.
     assert!(perturbed > 1.5 * held_out, "held-out expert {held_out}, perturbed {perturbed}");
+
+    // The latent carries the goal, as a posterior collapsed onto the prior would not: held-out
+    // goals decoded from their own posterior's mean are closer than decoded from another pair's.
+    let cache = DatasetCache::open(&probe).expect("open");
+    let pairs =
+        GoalPairSampler::new(&cache, &[0], &["rgb"], 5, 0).expect("pairs").next_batch(&cache, 32).expect("pairs");
+    let (states, goals) = pair_tensors(detector.config(), &pairs, &Device::Cpu).expect("tensors");
+    let others = Tensor::cat(&[goals.narrow(0, 1, 31).expect("rest"), goals.narrow(0, 0, 1).expect("first")], 0)
+        .expect("rolled");
+    let error = |encoded: &Tensor| {
+        let z = detector.posterior(encoded, &states).expect("posterior").mean;
+        let decoded = detector.decode(&z, &states).expect("decode");
+        (decoded - &goals).and_then(|d| d.sqr()?.mean_all()?.to_scalar::<f32>()).expect("error")
+    };
+    let (own, other) = (error(&goals), error(&others));
+    assert!(own < 0.8 * other, "its own goal's latent {own}, another's {other}");
 
     // A policy that has learnt nothing, watched over 40 steps: with psi = 0 the detector fires at
     // the first scored step (t = H + 1 = 6), recovers the arm, fails the re-check and terminates.

@@ -14,6 +14,13 @@ use candle_nn::{Linear, Module as _, VarBuilder, linear};
 use super::detector_state::DetectorStateConfig;
 use super::latent_mixture::{DiagonalGaussian, GaussianMixture, kl_estimate};
 use super::mlp::Mlp;
+use super::parameters::Parameters;
+
+/// The log-variance of the posterior in fresh weights (sigma 0.05). Why: started at the default
+/// (about 0, sigma 1) the sample's noise drowned the latent's mean, the decoder learnt to ignore
+/// z, and the KL fell to zero within 8 epochs: the posterior carried nothing about the goal, and
+/// the "reconstruction" was a prediction of the future from the present (docs/error-detection.md).
+pub const INITIAL_POSTERIOR_LOGVAR: f32 = -6.0;
 
 /// The detector's shape.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -95,6 +102,18 @@ impl Cvae {
         let prior = Mlp::new(dim, &n.prior, vb.pp("prior"))?;
         let prior_out = linear(prior.out_dim(), modes * (2 * latent + 1), vb.pp("prior_out"))?;
         Ok(Self { config: config.clone(), encoder, encoder_out, decoder, decoder_out, prior, prior_out })
+    }
+
+    /// Sets the posterior's log-variance bias in `params`, the fresh weights this detector was
+    /// built from, to [`INITIAL_POSTERIOR_LOGVAR`]; its mean's bias stays as drawn. A run that
+    /// resumes or starts from a checkpoint loads over it.
+    pub fn start_posterior_narrow(&self, params: &Parameters) -> Result<()> {
+        let latent = self.config.network.latent_dim;
+        let Some((_, bias)) = params.vars().into_iter().find(|(name, _)| name == "encoder_out.bias") else {
+            candle_core::bail!("the detector's weights have no encoder_out.bias")
+        };
+        let logvar = Tensor::full(INITIAL_POSTERIOR_LOGVAR, latent, bias.device())?.to_dtype(bias.dtype())?;
+        bias.set(&Tensor::cat(&[&bias.as_tensor().narrow(0, 0, latent)?, &logvar], 0)?)
     }
 
     /// Its shape.

@@ -129,6 +129,7 @@ pub fn train_detector(
     };
     let params = Parameters::seeded(config.seed, DType::F32, &device);
     let detector = Cvae::new(&detector_config, params.var_builder())?;
+    detector.start_posterior_narrow(&params)?;
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
     let config_toml = config.to_toml()?;
 
