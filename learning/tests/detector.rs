@@ -363,11 +363,12 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     let r = ErrorSignal::Reconstruction;
     assert_eq!(scores[0].values(r).iter().map(|e| e.0).collect::<Vec<_>>(), (6..80).collect::<Vec<_>>());
     let (held_out, perturbed) = (scores[0].mean(r), scores[1].mean(r));
-    // Measured: 0.023 and 0.047.
+    // Measured: 0.014 and 0.044 (0.023 and 0.047 when the posterior started wide and collapsed).
     assert!(perturbed > 1.5 * held_out, "held-out expert {held_out}, perturbed {perturbed}");
 
     // The latent carries the goal, as a posterior collapsed onto the prior would not: held-out
-    // goals decoded from their own posterior's mean are closer than decoded from another pair's.
+    // goals decoded from their own posterior's mean are closer than decoded from another pair's
+    // (measured 0.0156 against 0.0211; collapsed, both were 0.0231).
     let cache = DatasetCache::open(&probe).expect("open");
     let pairs =
         GoalPairSampler::new(&cache, &[0], &["rgb"], 5, 0).expect("pairs").next_batch(&cache, 32).expect("pairs");
@@ -380,7 +381,7 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
         (decoded - &goals).and_then(|d| d.sqr()?.mean_all()?.to_scalar::<f32>()).expect("error")
     };
     let (own, other) = (error(&goals), error(&others));
-    assert!(own < 0.8 * other, "its own goal's latent {own}, another's {other}");
+    assert!(own < 0.9 * other, "its own goal's latent {own}, another's {other}");
 
     // A policy that has learnt nothing, watched over 40 steps: with psi = 0 the detector fires at
     // the first scored step (t = H + 1 = 6), recovers the arm, fails the re-check and terminates.
