@@ -11,7 +11,9 @@ through robomimic's config to the cpu preset's sizes: crops 84x112 of both camer
 64 features per camera and for the scan (Conv1d 32/64/64, kernels 8/4/2, strides 4/2/1), proprio,
 a 2-layer LSTM of 400, actor layers 300 and 400, 5 modes, batch 8 x 10 steps, lr 1e-4.
 
-    pip install torch torchvision robomimic==0.3.0   # then, if its imports ask: matplotlib tensorboard
+    pip install torch torchvision h5py psutil tqdm termcolor tensorboard tensorboardX imageio \
+        imageio-ffmpeg matplotlib
+    pip install --no-deps robomimic==0.3.0   # its egl_probe dependency (rendering only) needs cmake to build
     momart-sim export DATASET data.hdf5
     python3 learning/benches/robomimic_bc_rnn.py data.hdf5 [--steps 20] [--epochs 3] [--workers 0]
         [--cache low_dim] [--threads 2]
