@@ -285,11 +285,20 @@ pub fn build_cache(
         }
         data_start = (MAGIC.len() as u64 + 12 + json.len() as u64).div_ceil(ALIGN) * ALIGN;
     };
-    // A name of this build's own: two trainings started on one dataset each build theirs, and
-    // the last rename wins with a whole file (one shared name had them write into each other's).
-    let written = PartialFile(out.with_extension(format!("partial-{}-{}", std::process::id(), next_build_number())));
-    let partial = &written.0;
-    let file = File::create(partial).map_err(io("cannot create", partial))?;
+    // A name of this build's own, removed if the build stops: two trainings started on one
+    // dataset each build theirs, and the last rename wins with a whole file (one shared name had
+    // them write into each other's).
+    let folder = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let stem = out.file_stem().map_or_else(|| "cache".into(), |s| s.to_string_lossy().into_owned());
+    let written = tempfile::Builder::new()
+        .prefix(&format!("{stem}.partial-"))
+        // Readable by all, as `File::create` makes it under the usual umask (tempfile's own 0600
+        // would hide a shared dataset's cache from its other users).
+        .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644))
+        .tempfile_in(folder)
+        .map_err(io("cannot create a temporary cache in", folder))?;
+    let partial = &written.path().to_path_buf();
+    let file = written.as_file();
     file.write_all_at(&head_bytes(&json, data_start), 0).map_err(io("cannot write", partial))?;
     let mut first = Some(first);
     let expected: Vec<&str> = header.keys.iter().map(|k| k.name.as_str()).collect();
@@ -349,24 +358,8 @@ pub fn build_cache(
     let end = header.keys.last().map_or(data_start, |k| k.offset + k.frame_bytes * total);
     file.set_len(end).map_err(io("cannot write", partial))?;
     file.sync_all().map_err(io("cannot sync", partial))?;
-    std::fs::rename(partial, out).map_err(io("cannot rename", partial))?;
+    written.persist(out).map_err(|e| io("cannot rename", partial)(e.error))?;
     Ok(header)
-}
-
-/// A cache being written, removed if the build stops before its rename (hundreds of MB).
-struct PartialFile(std::path::PathBuf);
-
-impl Drop for PartialFile {
-    fn drop(&mut self) {
-        // Gone already after the rename.
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
-/// Builds started by this process, told apart within it.
-fn next_build_number() -> u64 {
-    static BUILDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    BUILDS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 impl DatasetCache {
