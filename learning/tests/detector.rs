@@ -375,10 +375,9 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     let (states, goals) = pair_tensors(detector.config(), &pairs, &Device::Cpu).expect("tensors");
     let others = Tensor::cat(&[goals.narrow(0, 1, 31).expect("rest"), goals.narrow(0, 0, 1).expect("first")], 0)
         .expect("rolled");
-    let error = |encoded: &Tensor| {
-        let z = detector.posterior(encoded, &states).expect("posterior").mean;
-        let decoded = detector.decode(&z, &states).expect("decode");
-        (decoded - &goals).and_then(|d| d.sqr()?.mean_all()?.to_scalar::<f32>()).expect("error")
+    let error = |shown: &Tensor| {
+        let errors = detector.reconstruction_given(&states, &goals, shown).expect("reconstruction");
+        errors.mean_all().and_then(|e| e.to_scalar::<f32>()).expect("error")
     };
     let (own, other) = (error(&goals), error(&others));
     assert!(own < 0.9 * other, "its own goal's latent {own}, another's {other}");

@@ -40,6 +40,11 @@ pub struct DetectorEpochMetrics {
     pub valid_error_p50: Option<f64>,
     /// 99th percentile of the validation reconstruction error.
     pub valid_error_p99: Option<f64>,
+    /// Mean validation error with each pair's latent encoded from another pair's goal: as low
+    /// as `valid_reconstruction` when the latent carries nothing (see [`collapse_warning`]).
+    /// Absent in runs logged before it was.
+    #[serde(default)]
+    pub valid_error_other_latent: Option<f64>,
     /// Training pairs per second.
     pub pairs_per_s: f64,
     /// Seconds since the run (or its resumption) started.
@@ -214,25 +219,36 @@ pub fn train_detector(
             valid_reconstruction: None,
             valid_error_p50: None,
             valid_error_p99: None,
+            valid_error_other_latent: None,
             pairs_per_s: steps * batch as f64 / train_s,
             elapsed_s: 0.0,
         };
         if let Some(sampler) = &mut valid_pairs {
             // The same validation pairs every epoch, so that epochs compare.
             sampler.reseed(epoch_seed(config.seed, 0, 3));
-            let mut errors = Vec::new();
+            let (mut errors, mut other_latent) = (Vec::new(), Vec::new());
             for _ in 0..config.data.valid_batches.max(1) {
                 let pairs = sampler.next_batch(&cache, batch)?;
                 let (states, goals) = pair_tensors(&detector_config, &pairs, &device)?;
                 let signals = detector.signals(&states, &goals)?;
                 errors.extend(signals.reconstruction.to_vec1::<f32>()?.into_iter().map(f64::from));
+                if batch > 1 {
+                    // The sampler's pairs are shuffled, so the next one's goal is another moment's.
+                    let others = Tensor::cat(&[goals.narrow(0, 1, batch - 1)?, goals.narrow(0, 0, 1)?], 0)?;
+                    let given = detector.reconstruction_given(&states, &goals, &others)?;
+                    other_latent.extend(given.to_vec1::<f32>()?.into_iter().map(f64::from));
+                }
             }
-            m.valid_reconstruction = Some(errors.iter().sum::<f64>() / errors.len() as f64);
+            m.valid_reconstruction = Some(mean(&errors));
+            m.valid_error_other_latent = (!other_latent.is_empty()).then(|| mean(&other_latent));
             m.valid_error_p50 = quantile(&mut errors, 0.5);
             m.valid_error_p99 = quantile(&mut errors, 0.99);
         }
         m.elapsed_s = run_start.elapsed().as_secs_f64();
         log.append(&m)?;
+        if let Some(warning) = collapse_warning(&m) {
+            on_note(&warning);
+        }
         let info = DetectorCheckpointInfo {
             epoch,
             task: cache.header().task.clone(),
@@ -257,6 +273,33 @@ pub fn train_detector(
     Ok(DetectorSummary { metrics, best: best.exists().then_some(best), parameters: params.count() })
 }
 
+fn mean(values: &[f64]) -> f64 {
+    values.iter().sum::<f64>() / values.len() as f64
+}
+
+/// Below this fraction of the error it saves, the latent counts as carrying nothing of the goal:
+/// measured 26% for a working cpu-preset detector (0.0156 against 0.0211), 0% for one whose
+/// posterior had collapsed (0.0231 both).
+const COLLAPSED_LATENT_GAIN: f64 = 0.05;
+
+/// A warning when an epoch's validation says the posterior has collapsed onto the prior: the
+/// goal decoded from the pair's own latent is no closer than from another pair's, so the
+/// decoder ignores `z` and the detector's error is that of predicting the future from the
+/// present, which the motion alone drives up.
+pub fn collapse_warning(m: &DetectorEpochMetrics) -> Option<String> {
+    let (own, other) = (m.valid_reconstruction?, m.valid_error_other_latent?);
+    let gain = 1.0 - own / other;
+    (gain < COLLAPSED_LATENT_GAIN).then(|| {
+        format!(
+            "warning: epoch {}: the detector's latent carries almost nothing of the goal (validation error \
+             {own:.5} with each pair's own latent, {other:.5} with another pair's; KL {:.2}): its posterior \
+             has collapsed onto the prior, and its error measures motion rather than implausibility. \
+             Train with another seed, or from a checkpoint of an earlier epoch (docs/error-detection.md).",
+            m.epoch, m.train_kl
+        )
+    })
+}
+
 /// What the best checkpoint minimises: the validation reconstruction error, else the training one.
 fn reconstruction_score(m: &DetectorEpochMetrics) -> f64 {
     m.valid_reconstruction.unwrap_or(m.train_reconstruction)
@@ -265,4 +308,43 @@ fn reconstruction_score(m: &DetectorEpochMetrics) -> f64 {
 /// Loads the detector of a checkpoint folder or of a detector run's best checkpoint.
 pub fn open_detector(path: &Path) -> anyhow::Result<(Cvae, DetectorCheckpointInfo)> {
     load_detector(&checkpoint_dir(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn epoch(own: f64, other: Option<f64>) -> DetectorEpochMetrics {
+        DetectorEpochMetrics {
+            epoch: 8,
+            train_loss: own,
+            train_reconstruction: own,
+            train_kl: 0.06,
+            valid_reconstruction: Some(own),
+            valid_error_p50: Some(own),
+            valid_error_p99: Some(own),
+            valid_error_other_latent: other,
+            pairs_per_s: 1.0,
+            elapsed_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_latent_no_better_than_another_pairs_is_reported_as_collapsed() {
+        // Session 25's two detectors: collapsed (0.0231 both) and working (0.0156 against 0.0211).
+        let warning = collapse_warning(&epoch(0.0231, Some(0.0231))).expect("a collapsed posterior");
+        assert!(warning.contains("epoch 8") && warning.contains("collapsed onto the prior"), "{warning}");
+        assert!(warning.contains("0.02310 with each pair's own latent"), "{warning}");
+        assert_eq!(collapse_warning(&epoch(0.0156, Some(0.0211))), None);
+        // Runs logged before the measure, or without validation, say nothing.
+        assert_eq!(collapse_warning(&epoch(0.0231, None)), None);
+    }
+
+    #[test]
+    fn metrics_logged_before_the_other_latent_error_still_read() {
+        let old = r#"{"epoch":1,"train_loss":0.02,"train_reconstruction":0.02,"train_kl":50.0,"valid_reconstruction":0.015,"valid_error_p50":0.01,"valid_error_p99":0.03,"pairs_per_s":300.0,"elapsed_s":70.0}"#;
+        let m: DetectorEpochMetrics = serde_json::from_str(old).expect("an old line");
+        assert_eq!(m.valid_error_other_latent, None);
+        assert_eq!(m.valid_reconstruction, Some(0.015));
+    }
 }

@@ -18,7 +18,8 @@ pub use checkpoint::{
 };
 pub use detector_config::{DetectorDataConfig, DetectorOptimConfig, DetectorTrainConfig};
 pub use detector_trainer::{
-    DetectorEpochMetrics, DetectorSummary, detector_config, open_detector, pair_tensors, quantile, train_detector,
+    DetectorEpochMetrics, DetectorSummary, collapse_warning, detector_config, open_detector, pair_tensors, quantile,
+    train_detector,
 };
 pub use plots::{write_plots, write_signal_plot};
 pub use run_folder::epoch_seed;

@@ -24,6 +24,9 @@ fn print_epoch(m: &DetectorEpochMetrics) {
     if let (Some(v), Some(p50), Some(p99)) = (m.valid_reconstruction, m.valid_error_p50, m.valid_error_p99) {
         line += &format!(", valid reconstruction {v:.5} (median {p50:.5}, 99th percentile {p99:.5})");
     }
+    if let Some(other) = m.valid_error_other_latent {
+        line += &format!(", with another pair's latent {other:.5}");
+    }
     line += &format!(", {:.0} pairs/s", m.pairs_per_s);
     println!("{line}");
 }
