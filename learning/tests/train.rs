@@ -6,7 +6,7 @@ use std::path::Path;
 use momart_learning::data::DatasetCache;
 use momart_learning::eval::{ModeChoice, OpenLoopScore, RolloutSettings, WORST_STEPS, evaluate, score_open_loop};
 use momart_learning::train::{
-    TRAINED_WEIGHTS, TrainConfig, TrainProgress, epoch_dir, load_policy, prepare_cache, saved_epochs, train,
+    Algorithm, TRAINED_WEIGHTS, TrainConfig, TrainProgress, epoch_dir, load_policy, prepare_cache, saved_epochs, train,
 };
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Action, Env, EnvConfig, Layout, ObservationSpec, exercise_action};
@@ -346,10 +346,15 @@ fn open_loop_scores_leave_shown_mistakes_out() {
 #[test]
 fn the_recipes_are_configs_and_the_second_stage_starts_from_the_first() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("recipes");
-    let first = TrainConfig::load(&dir.join("table-setup-bc-rnn.toml")).expect("first stage");
-    let second = TrainConfig::load(&dir.join("table-setup-bc-rnn-finetune.toml")).expect("second stage");
-    assert_eq!(second.init, Some(epoch_dir(&first.out, first.optim.epochs)));
-    assert_eq!((&second.dataset, &second.data, &second.model), (&first.dataset, &first.data, &first.model));
-    assert_eq!((&second.algorithm, second.seed), (&first.algorithm, first.seed));
-    assert!(second.optim.lr < first.optim.lr && second.optim.ema_decay > 0.0);
+    for (name, algorithm) in
+        [("table-setup-bc-rnn", Algorithm::BcRnn), ("table-setup-bc-tiered-rnn", Algorithm::BcTieredRnn)]
+    {
+        let first = TrainConfig::load(&dir.join(format!("{name}.toml"))).expect("first stage");
+        let second = TrainConfig::load(&dir.join(format!("{name}-finetune.toml"))).expect("second stage");
+        assert_eq!(first.algorithm, algorithm, "{name}");
+        assert_eq!(second.init, Some(epoch_dir(&first.out, first.optim.epochs)), "{name}");
+        assert_eq!((&second.dataset, &second.data, &second.model), (&first.dataset, &first.data, &first.model));
+        assert_eq!((&second.algorithm, second.seed), (&first.algorithm, first.seed));
+        assert!(second.optim.lr < first.optim.lr && second.optim.ema_decay > 0.0, "{name}");
+    }
 }
