@@ -358,3 +358,34 @@ fn the_recipes_are_configs_and_the_second_stage_starts_from_the_first() {
         assert!(second.optim.lr < first.optim.lr && second.optim.ema_decay > 0.0, "{name}");
     }
 }
+
+#[test]
+fn a_configs_relative_paths_are_stored_so_that_the_run_folders_copy_finds_them() {
+    // As `train --config learning/recipes/X.toml` from the repository's root: the config's
+    // folder is itself relative. The run keeps the config it was started with; read again from
+    // the run's own folder (`--resume`, `train --config RUN/config.toml`), its paths must still
+    // name the same folders.
+    let tmp = tempfile::tempdir().expect("tmp");
+    let recipes = tmp.path().join("learning").join("recipes");
+    std::fs::create_dir_all(&recipes).expect("dir");
+    std::fs::write(recipes.join("run.toml"), "dataset = \"../../data/d\"\nout = \"../../runs/r\"\n").expect("config");
+    let relative = relative_to_current_folder(&recipes.join("run.toml"));
+    assert!(relative.is_relative());
+    let config = TrainConfig::load(&relative).expect("load");
+    assert!(config.dataset.is_absolute() && config.out.is_absolute(), "{config:?}");
+    assert!(config.out.starts_with(tmp.path()), "{config:?}");
+    let stored = tmp.path().join("runs").join("r");
+    std::fs::create_dir_all(&stored).expect("dir");
+    std::fs::write(stored.join("config.toml"), config.to_toml().expect("toml")).expect("stored");
+    let again = TrainConfig::load(&stored.join("config.toml")).expect("the stored config");
+    assert_eq!((again.dataset, again.out), (config.dataset, config.out));
+}
+
+/// The absolute `path` relative to the current folder, as a command line would give it.
+fn relative_to_current_folder(path: &Path) -> std::path::PathBuf {
+    let cwd = std::env::current_dir().expect("cwd");
+    let ups = cwd.components().count() - 1;
+    let mut relative: std::path::PathBuf = std::iter::repeat_n("..", ups).collect();
+    relative.push(path.strip_prefix("/").expect("absolute"));
+    relative
+}

@@ -147,8 +147,10 @@ pub fn train_detector(
         );
         let mut started = DetectorTrainConfig::parse(&info.train_config)?;
         started.optim.epochs = config.optim.epochs;
+        // Paths not compared, as for the policies (`trainer.rs`).
         started.dataset.clone_from(&config.dataset);
         started.out.clone_from(&config.out);
+        started.init.clone_from(&config.init);
         anyhow::ensure!(
             &started == config,
             "{} was trained with other settings (only optim.epochs may change on resume): it was\n{}",

@@ -384,14 +384,34 @@ pub(super) fn over_preset<T: Serialize + serde::de::DeserializeOwned>(
     Ok(toml::Value::Table(merged).try_into()?)
 }
 
-/// Relative `paths` (not empty ones) taken from the folder of the config file at `file`.
+/// Relative `paths` (not empty ones) taken from the folder of the config file at `file`, made
+/// absolute: a run stores its config, and a path still relative to where the command ran would
+/// point elsewhere when that stored config is read from the run's folder (`--resume`). `..`
+/// steps are taken lexically, as cargo takes its manifests' paths.
 pub(super) fn from_folder_of<'a>(file: &Path, paths: impl IntoIterator<Item = &'a mut PathBuf>) {
-    let base = file.parent().unwrap_or(Path::new("."));
+    let base = file.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let base = std::path::absolute(base).unwrap_or_else(|_| base.to_path_buf());
     for p in paths {
         if p.is_relative() && !p.as_os_str().is_empty() {
-            *p = base.join(&*p);
+            *p = lexically_normal(&base.join(&*p));
         }
     }
+}
+
+/// `path` without `.` steps and with each `..` taking off the step before it.
+fn lexically_normal(path: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for part in path.components() {
+        match part {
+            Component::CurDir => {}
+            Component::ParentDir if matches!(out.components().next_back(), Some(Component::Normal(_))) => {
+                out.pop();
+            }
+            other => out.push(other),
+        }
+    }
+    out
 }
 
 /// `over`'s fields replace `base`'s; tables merge recursively.

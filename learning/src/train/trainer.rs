@@ -258,12 +258,15 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             dir.display()
         );
         // Only the length of training and the evaluations may change on resume: anything else
-        // would make the continued run another run.
+        // would make the continued run another run. The paths are not compared: the same folder
+        // can be spelt another way (runs started before paths were made absolute), and a resume
+        // reads the run's own checkpoints, not `init`.
         let mut started = TrainConfig::parse(&info.train_config)?;
         started.optim.epochs = config.optim.epochs;
         started.eval = config.eval.clone();
         started.dataset.clone_from(&config.dataset);
         started.out.clone_from(&config.out);
+        started.init.clone_from(&config.init);
         anyhow::ensure!(
             &started == config,
             "{} was trained with other settings (only optim.epochs and eval may change on resume): it was\n{}",
