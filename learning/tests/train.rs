@@ -231,6 +231,13 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     let (_, tuned_info) = load_policy(&epoch_dir(&tuned.out, 1)).expect("tuned");
     let (_, init_info) = load_policy(&epoch_dir(&straight, 2)).expect("init");
     assert_eq!(tuned_info.policy, init_info.policy);
+    // It resumes from its own checkpoints, without reading its init again (moved away here; an
+    // older run's config may spell it relative to another folder), and keeps the init's
+    // normalisation.
+    let mut moved = tiny_config(&data, &tuned.out, 2);
+    moved.init = Some(dir.path().join("moved-away"));
+    assert_eq!(run(&moved, true).expect("resume without the init").metrics.len(), 2);
+    assert_eq!(load_policy(&epoch_dir(&tuned.out, 2)).expect("resumed").1.policy, init_info.policy);
     let mut other = tiny_config(&data, &dir.path().join("other"), 1);
     other.init = Some(straight.clone());
     other.model.rnn_hidden = 5;

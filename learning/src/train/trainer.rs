@@ -222,8 +222,21 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let device = Device::Cpu;
     let cache = prepare_cache(&config.dataset, &config.data.observations, &mut |m| on_note(m))?;
     let mut policy_config = policy_config(config, &cache)?;
-    let init = match &config.init {
-        Some(path) => {
+    // A resume continues from the run's own last checkpoint: its network (with the normalisation
+    // it was started with, an init's included) is the one to train, and `init` is not read.
+    let resumed = if resume { saved.last().map(|&last| epoch_dir(out, last)) } else { None };
+    let init = match (&config.init, resumed) {
+        (_, Some(dir)) => {
+            let info = super::checkpoint::read_checkpoint_info(&dir)?;
+            anyhow::ensure!(
+                same_network(&info.policy, &policy_config),
+                "{} was trained with another model or data; resume with the config it was started with",
+                dir.display()
+            );
+            policy_config = info.policy;
+            None
+        }
+        (Some(path), None) => {
             let dir = super::checkpoint::checkpoint_dir(path);
             let info = super::checkpoint::read_checkpoint_info(&dir)?;
             anyhow::ensure!(
@@ -235,7 +248,7 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             policy_config = info.policy;
             Some(dir)
         }
-        None => None,
+        (None, None) => None,
     };
     let params = Parameters::seeded(config.seed, DType::F32, &device);
     let policy = Policy::new(&policy_config, params.var_builder())?;
