@@ -119,7 +119,9 @@ pub fn train_detector(
     let device = Device::Cpu;
     let cache = prepare_cache(&config.dataset, &config.data.images, &mut |m| on_note(m))?;
     let detector_config = detector_config(config, &cache)?;
-    let init = match &config.init {
+    // On a resume the run's own checkpoints are read, not `init` (as for the policies).
+    let resuming = resume && !saved.is_empty();
+    let init = match config.init.as_ref().filter(|_| !resuming) {
         Some(path) => {
             let dir = checkpoint_dir(path);
             let info = read_detector_info(&dir)?;

@@ -222,34 +222,22 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let device = Device::Cpu;
     let cache = prepare_cache(&config.dataset, &config.data.observations, &mut |m| on_note(m))?;
     let mut policy_config = policy_config(config, &cache)?;
-    // A resume continues from the run's own last checkpoint: its network (with the normalisation
-    // it was started with, an init's included) is the one to train, and `init` is not read.
+    // The weights start from a checkpoint: on a resume the run's own last one (`init` is not read
+    // again: it may have moved, or an older run's config spell it from another folder), else
+    // `init`'s. Its network, with the normalisation the weights were trained to see, is the one
+    // to train.
     let resumed = if resume { saved.last().map(|&last| epoch_dir(out, last)) } else { None };
-    let init = match (&config.init, resumed) {
-        (_, Some(dir)) => {
-            let info = super::checkpoint::read_checkpoint_info(&dir)?;
-            anyhow::ensure!(
-                same_network(&info.policy, &policy_config),
-                "{} was trained with another model or data; resume with the config it was started with",
-                dir.display()
-            );
-            policy_config = info.policy;
-            None
-        }
-        (Some(path), None) => {
-            let dir = super::checkpoint::checkpoint_dir(path);
-            let info = super::checkpoint::read_checkpoint_info(&dir)?;
-            anyhow::ensure!(
-                same_network(&info.policy, &policy_config),
-                "{} is another network than this config's (keys, sizes or algorithm differ): it cannot start this run",
-                dir.display()
-            );
-            // The inputs are normalised as the weights were trained to see them.
-            policy_config = info.policy;
-            Some(dir)
-        }
-        (None, None) => None,
-    };
+    let init = if resumed.is_none() { config.init.as_deref().map(super::checkpoint::checkpoint_dir) } else { None };
+    if let Some(dir) = resumed.as_ref().or(init.as_ref()) {
+        let info = super::checkpoint::read_checkpoint_info(dir)?;
+        anyhow::ensure!(
+            same_network(&info.policy, &policy_config),
+            "{} is another network than this config's (keys, sizes or algorithm differ): it cannot {}",
+            dir.display(),
+            if resumed.is_some() { "be resumed with this config" } else { "start this run" }
+        );
+        policy_config = info.policy;
+    }
     let params = Parameters::seeded(config.seed, DType::F32, &device);
     let policy = Policy::new(&policy_config, params.var_builder())?;
     let mut adam = Adam::new(params.vars(), config.optim.lr)?;
