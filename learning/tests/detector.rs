@@ -341,6 +341,13 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     };
     let first = train_quietly(&tuned, false).metrics[0].train_reconstruction;
     assert!(first < summary.metrics[0].train_reconstruction, "{first} vs {:?}", summary.metrics[0]);
+    // It resumes from its own checkpoints without reading its init again (moved away here).
+    let moved = momart_learning::train::DetectorTrainConfig {
+        init: Some(tmp.path().join("moved-away")),
+        optim: momart_learning::train::DetectorOptimConfig { epochs: 2, ..config.optim.clone() },
+        ..tuned.clone()
+    };
+    assert_eq!(train_quietly(&moved, true).metrics.len(), 2);
     let mut other = tuned.clone();
     other.model.latent_dim = 3;
     other.out = tmp.path().join("other");
