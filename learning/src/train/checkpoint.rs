@@ -45,6 +45,10 @@ pub struct DetectorCheckpointInfo {
     pub valid_reconstruction: Option<f64>,
     /// Its 99th percentile over validation pairs: where a threshold starts to fire on expert data.
     pub valid_error_p99: Option<f64>,
+    /// The validation error with each pair's latent encoded from another pair's goal (see
+    /// `collapse_warning`); absent in checkpoints saved before it was measured.
+    #[serde(default)]
+    pub valid_error_other_latent: Option<f64>,
 }
 
 /// The folder of the checkpoint of `epoch` under a run's `out`.

@@ -250,7 +250,7 @@ pub fn train_detector(
         }
         m.elapsed_s = run_start.elapsed().as_secs_f64();
         log.append(&m)?;
-        if let Some(warning) = collapse_warning(&m) {
+        if let Some(warning) = collapse_warning(epoch, m.valid_reconstruction, m.valid_error_other_latent) {
             on_note(&warning);
         }
         let info = DetectorCheckpointInfo {
@@ -260,6 +260,7 @@ pub fn train_detector(
             train_config: config_toml.clone(),
             valid_reconstruction: m.valid_reconstruction,
             valid_error_p99: m.valid_error_p99,
+            valid_error_other_latent: m.valid_error_other_latent,
         };
         if epoch.is_multiple_of(config.checkpoints.every) || epoch == config.optim.epochs {
             save_checkpoint(&epoch_dir(out, epoch), &info, &params, None, &adam)?;
@@ -286,20 +287,20 @@ fn mean(values: &[f64]) -> f64 {
 /// posterior had collapsed (0.0231 both).
 const COLLAPSED_LATENT_GAIN: f64 = 0.05;
 
-/// A warning when an epoch's validation says the posterior has collapsed onto the prior: the
-/// goal decoded from the pair's own latent is no closer than from another pair's, so the
-/// decoder ignores `z` and the detector's error is that of predicting the future from the
-/// present, which the motion alone drives up.
-pub fn collapse_warning(m: &DetectorEpochMetrics) -> Option<String> {
-    let (own, other) = (m.valid_reconstruction?, m.valid_error_other_latent?);
+/// A warning when an epoch's validation errors, with each pair's own latent (`own`) and with
+/// another pair's (`other`), say the posterior has collapsed onto the prior: the goal decoded
+/// from its own latent is no closer, so the decoder ignores `z` and the detector's error is that
+/// of predicting the future from the present, which the motion alone drives up. `None` when
+/// either was not measured (no validation split, a checkpoint saved before the measure).
+pub fn collapse_warning(epoch: usize, own: Option<f64>, other: Option<f64>) -> Option<String> {
+    let (own, other) = (own?, other?);
     let gain = 1.0 - own / other;
     (gain < COLLAPSED_LATENT_GAIN).then(|| {
         format!(
-            "warning: epoch {}: the detector's latent carries almost nothing of the goal (validation error \
-             {own:.5} with each pair's own latent, {other:.5} with another pair's; KL {:.2}): its posterior \
-             has collapsed onto the prior, and its error measures motion rather than implausibility. \
-             Train with another seed, or from a checkpoint of an earlier epoch (docs/error-detection.md).",
-            m.epoch, m.train_kl
+            "warning: epoch {epoch}: the detector's latent carries almost nothing of the goal (validation \
+             error {own:.5} with each pair's own latent, {other:.5} with another pair's): its posterior has \
+             collapsed onto the prior, and its error measures motion rather than implausibility. Train with \
+             another seed, or use a checkpoint of an earlier epoch (docs/error-detection.md)."
         )
     })
 }
@@ -318,30 +319,16 @@ pub fn open_detector(path: &Path) -> anyhow::Result<(Cvae, DetectorCheckpointInf
 mod tests {
     use super::*;
 
-    fn epoch(own: f64, other: Option<f64>) -> DetectorEpochMetrics {
-        DetectorEpochMetrics {
-            epoch: 8,
-            train_loss: own,
-            train_reconstruction: own,
-            train_kl: 0.06,
-            valid_reconstruction: Some(own),
-            valid_error_p50: Some(own),
-            valid_error_p99: Some(own),
-            valid_error_other_latent: other,
-            pairs_per_s: 1.0,
-            elapsed_s: 1.0,
-        }
-    }
-
     #[test]
     fn a_latent_no_better_than_another_pairs_is_reported_as_collapsed() {
         // Session 25's two detectors: collapsed (0.0231 both) and working (0.0156 against 0.0211).
-        let warning = collapse_warning(&epoch(0.0231, Some(0.0231))).expect("a collapsed posterior");
+        let warning = collapse_warning(8, Some(0.0231), Some(0.0231)).expect("a collapsed posterior");
         assert!(warning.contains("epoch 8") && warning.contains("collapsed onto the prior"), "{warning}");
         assert!(warning.contains("0.02310 with each pair's own latent"), "{warning}");
-        assert_eq!(collapse_warning(&epoch(0.0156, Some(0.0211))), None);
-        // Runs logged before the measure, or without validation, say nothing.
-        assert_eq!(collapse_warning(&epoch(0.0231, None)), None);
+        assert_eq!(collapse_warning(8, Some(0.0156), Some(0.0211)), None);
+        // Runs without validation, or checkpoints saved before the measure, say nothing.
+        assert_eq!(collapse_warning(8, Some(0.0231), None), None);
+        assert_eq!(collapse_warning(8, None, None), None);
     }
 
     #[test]

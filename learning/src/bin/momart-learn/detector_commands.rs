@@ -12,8 +12,8 @@ use momart_learning::eval::{
     detection_counts, evaluate_detection, failure_auroc, score_episodes,
 };
 use momart_learning::train::{
-    DetectorEpochMetrics, DetectorTrainConfig, TrainProgress, open_checkpoint, open_detector, train_detector,
-    write_signal_plot,
+    DetectorCheckpointInfo, DetectorEpochMetrics, DetectorTrainConfig, TrainProgress, collapse_warning,
+    open_checkpoint, open_detector, train_detector, write_signal_plot,
 };
 
 fn print_epoch(m: &DetectorEpochMetrics) {
@@ -29,6 +29,13 @@ fn print_epoch(m: &DetectorEpochMetrics) {
     }
     line += &format!(", {:.0} pairs/s", m.pairs_per_s);
     println!("{line}");
+}
+
+/// The training's collapse check, again where a stored detector is used.
+fn warn_if_collapsed(info: &DetectorCheckpointInfo) {
+    if let Some(warning) = collapse_warning(info.epoch, info.valid_reconstruction, info.valid_error_other_latent) {
+        eprintln!("{warning}");
+    }
 }
 
 pub fn train(config: &DetectorTrainConfig, resume: bool) -> anyhow::Result<()> {
@@ -102,6 +109,7 @@ pub fn eval(
 ) -> anyhow::Result<()> {
     let (policy, info) = open_checkpoint(checkpoint)?;
     let (detector, detector_info) = open_detector(&request.detector)?;
+    warn_if_collapsed(&detector_info);
     let mut settings = settings.clone();
     if settings.task.is_empty() {
         settings.task.clone_from(&info.task);
@@ -230,6 +238,7 @@ pub fn score(
     signals: Option<&Path>,
 ) -> anyhow::Result<()> {
     let (detector, info) = open_detector(detector)?;
+    warn_if_collapsed(&info);
     let keys = detector.config().state.images.iter().map(|i| i.name.clone()).collect();
     let path = dataset.join("score.cache");
     let current = DatasetCache::open(&path)
