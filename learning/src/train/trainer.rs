@@ -252,12 +252,8 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let config_toml = config.to_toml()?;
 
     let same_run = |dir: &Path| -> anyhow::Result<()> {
+        // The network was checked against the config where the checkpoint was first read.
         let info = super::checkpoint::read_checkpoint_info(dir)?;
-        anyhow::ensure!(
-            info.policy == policy_config,
-            "{} was trained with another model or data; resume with the config it was started with",
-            dir.display()
-        );
         // Only the length of training and the evaluations may change on resume: anything else
         // would make the continued run another run. The paths are not compared: the same folder
         // can be spelt another way (runs started before paths were made absolute), and a resume
