@@ -173,7 +173,15 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     other.optim.lr = 0.5;
     let changed = run(&other, true).expect_err("other settings");
     assert!(changed.to_string().contains("other settings"), "{changed}");
-    let resumed = run(&tiny_config(&data, &stopped, 2), true).expect("resume");
+    // Settings the algorithm does not read may differ (the preset's tiers changing under a
+    // BC-RNN run); ones it reads may not.
+    let mut new_preset = tiny_config(&data, &stopped, 2);
+    new_preset.model.tiers[0].hidden += 1;
+    let mut other_core = new_preset.clone();
+    other_core.model.rnn_horizon -= 1;
+    let changed = run(&other_core, true).expect_err("another recurrent core");
+    assert!(changed.to_string().contains("another network"), "{changed}");
+    let resumed = run(&new_preset, true).expect("resume");
     assert_eq!(resumed.metrics.len(), 2);
     for (a, b) in summary.metrics.iter().zip(&resumed.metrics) {
         assert_eq!((a.epoch, a.train_loss, a.valid_loss), (b.epoch, b.train_loss, b.valid_loss));

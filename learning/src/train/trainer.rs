@@ -264,6 +264,14 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         started.dataset.clone_from(&config.dataset);
         started.out.clone_from(&config.out);
         started.init.clone_from(&config.init);
+        // Recurrent settings the algorithm does not read (a BC-RNN's tiers) may differ: a preset's
+        // can change after the run started (the cpu preset's tiers did in session 25).
+        if started.algorithm == config.algorithm && started.core() == config.core() {
+            let (used, model) = (&config.model, &mut started.model);
+            (model.rnn_hidden, model.rnn_layers, model.rnn_horizon) =
+                (used.rnn_hidden, used.rnn_layers, used.rnn_horizon);
+            (model.tiers, model.tier_z_dim) = (used.tiers.clone(), used.tier_z_dim);
+        }
         anyhow::ensure!(
             &started == config,
             "{} was trained with other settings (only optim.epochs and eval may change on resume): it was\n{}",
