@@ -341,6 +341,17 @@ fn a_trained_detector_scores_perturbed_states_above_held_out_expert_ones_and_cat
     };
     let first = train_quietly(&tuned, false).metrics[0].train_reconstruction;
     assert!(first < summary.metrics[0].train_reconstruction, "{first} vs {:?}", summary.metrics[0]);
+    // With a validation split, every epoch also decodes each pair from another pair's latent,
+    // logs it and keeps it in the checkpoint (the collapse check).
+    let mut validated = detector_config(&train_dir, &tmp.path().join("validated"), 1);
+    validated.data.valid_every = 2;
+    validated.optim.steps_per_epoch = 50;
+    let m = train_quietly(&validated, false).metrics.remove(0);
+    let other = m.valid_error_other_latent.expect("measured with a validation split");
+    assert!(other.is_finite() && other > 0.0 && m.valid_reconstruction.is_some(), "{m:?}");
+    let stored = momart_learning::train::read_detector_info(&epoch_dir(&validated.out, 1)).expect("info");
+    assert_eq!(stored.valid_error_other_latent, Some(other));
+    assert_eq!(summary.metrics[0].valid_error_other_latent, None, "no validation, no measure");
     // It resumes from its own checkpoints without reading its init again (moved away here).
     let moved = momart_learning::train::DetectorTrainConfig {
         init: Some(tmp.path().join("moved-away")),

@@ -181,6 +181,12 @@ fn training_fits_writes_checkpoints_and_resumes_exactly() {
     other_core.model.rnn_horizon -= 1;
     let changed = run(&other_core, true).expect_err("another recurrent core");
     assert!(changed.to_string().contains("another network"), "{changed}");
+    // Other data (other statistics) is refused too.
+    let other_data = dir.path().join("other-data");
+    std::fs::create_dir(&other_data).expect("mkdir");
+    dataset(&other_data, 3, 20);
+    let moved_data = run(&tiny_config(&other_data, &stopped, 2), true).expect_err("other data");
+    assert!(moved_data.to_string().contains("other data"), "{moved_data}");
     let resumed = run(&new_preset, true).expect("resume");
     assert_eq!(resumed.metrics.len(), 2);
     for (a, b) in summary.metrics.iter().zip(&resumed.metrics) {

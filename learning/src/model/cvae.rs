@@ -165,8 +165,8 @@ impl Cvae {
 
     /// Per pair, the error of `goal` decoded from the posterior's mean when the encoder is shown
     /// `shown` in its place. Shown another pair's goal, it is what the detector would score if
-    /// its decoder ignored the latent: no higher than with the pair's own goal once the
-    /// posterior has collapsed onto the prior (docs/error-detection.md).
+    /// its decoder ignored the latent: the same as with the pair's own goal once the posterior
+    /// has collapsed onto the prior (docs/error-detection.md).
     pub fn reconstruction_given(&self, state: &Tensor, goal: &Tensor, shown: &Tensor) -> Result<Tensor> {
         let z = self.posterior(shown, state)?.mean;
         (self.decode(&z, state)? - goal)?.sqr()?.mean(D::Minus1)

@@ -283,8 +283,8 @@ fn mean(values: &[f64]) -> f64 {
 }
 
 /// Below this fraction of the error it saves, the latent counts as carrying nothing of the goal:
-/// measured 26% for a working cpu-preset detector (0.0156 against 0.0211), 0% for one whose
-/// posterior had collapsed (0.0231 both).
+/// measured 27% and 32% for two working cpu-preset detectors, 26% for the integration test's
+/// small one, 0% for a cpu-preset detector whose posterior had collapsed (docs/error-detection.md).
 const COLLAPSED_LATENT_GAIN: f64 = 0.05;
 
 /// A warning when an epoch's validation errors, with each pair's own latent (`own`) and with

@@ -24,7 +24,7 @@ pub use detector_trainer::{
 pub use plots::{write_plots, write_signal_plot};
 pub use run_folder::epoch_seed;
 pub use train_config::{
-    Algorithm, CheckpointConfig, DataConfig, EvalConfig, ModelConfig, OptimConfig, Preset, TrainConfig,
+    Algorithm, CheckpointConfig, DataConfig, EvalConfig, ModelConfig, OptimConfig, Preset, TrainConfig, absolute_path,
 };
 pub use trainer::{
     BatchTensors, EpochMetrics, TrainProgress, TrainSummary, batch_tensors, best_three_mean, open_checkpoint,

@@ -386,16 +386,21 @@ pub(super) fn over_preset<T: Serialize + serde::de::DeserializeOwned>(
 
 /// Relative `paths` (not empty ones) taken from the folder of the config file at `file`, made
 /// absolute: a run stores its config, and a path still relative to where the command ran would
-/// point elsewhere when that stored config is read from the run's folder (`--resume`). `..`
-/// steps are taken lexically, as cargo takes its manifests' paths.
+/// point elsewhere when that stored config is read from the run's folder (`--resume`).
 pub(super) fn from_folder_of<'a>(file: &Path, paths: impl IntoIterator<Item = &'a mut PathBuf>) {
     let base = file.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let base = std::path::absolute(base).unwrap_or_else(|_| base.to_path_buf());
     for p in paths {
         if p.is_relative() && !p.as_os_str().is_empty() {
-            *p = lexically_normal(&base.join(&*p));
+            *p = absolute_path(&base.join(&*p));
         }
     }
+}
+
+/// `path` from the current folder, absolute, its `..` steps taken lexically as cargo takes its
+/// manifests' paths (through a symbolic link, `link/..` is the link's folder, not its target's
+/// parent). A command line's `--out` or `--dataset` is stored so, as a config's paths are.
+pub fn absolute_path(path: &Path) -> PathBuf {
+    lexically_normal(&std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf()))
 }
 
 /// `path` without `.` steps and with each `..` taking off the step before it.

@@ -236,6 +236,15 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             dir.display(),
             if resumed.is_some() { "be resumed with this config" } else { "start this run" }
         );
+        // A run started afresh normalised by its dataset's statistics: other statistics on resume
+        // mean other data. (A fine-tuned run's came from its init, which a resume does not read.)
+        let started_fresh = TrainConfig::parse(&info.train_config).is_ok_and(|c| c.init.is_none());
+        anyhow::ensure!(
+            resumed.is_none() || !started_fresh || info.policy == policy_config,
+            "{} was trained on other data (its inputs' normalisation differs); resume with the dataset it was \
+             started with",
+            dir.display()
+        );
         policy_config = info.policy;
     }
     let params = Parameters::seeded(config.seed, DType::F32, &device);

@@ -45,13 +45,14 @@ struct RunArgs {
 }
 
 impl RunArgs {
-    /// The overrides applied to a config's dataset, out and epochs.
+    /// The overrides applied to a config's dataset, out and epochs; the paths made absolute, as
+    /// the config's own are, since the run stores them.
     fn apply(&self, dataset: &mut PathBuf, out: &mut PathBuf, epochs: &mut usize) {
         if let Some(d) = &self.dataset {
-            d.clone_into(dataset);
+            *dataset = momart_learning::train::absolute_path(d);
         }
         if let Some(o) = &self.out {
-            o.clone_into(out);
+            *out = momart_learning::train::absolute_path(o);
         }
         if let Some(e) = self.epochs {
             *epochs = e;
