@@ -222,6 +222,8 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
     let device = Device::Cpu;
     let cache = prepare_cache(&config.dataset, &config.data.observations, &mut |m| on_note(m))?;
     let mut policy_config = policy_config(config, &cache)?;
+    // The normalisation of this config's data, for the resume's check that the data is the same.
+    let data_normalisation = policy_config.clone();
     // The weights start from a checkpoint: on a resume the run's own last one (`init` is not read
     // again: it may have moved, or an older run's config spell it from another folder), else
     // `init`'s. Its network, with the normalisation the weights were trained to see, is the one
@@ -235,15 +237,6 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
             "{} is another network than this config's (keys, sizes or algorithm differ): it cannot {}",
             dir.display(),
             if resumed.is_some() { "be resumed with this config" } else { "start this run" }
-        );
-        // A run started afresh normalised by its dataset's statistics: other statistics on resume
-        // mean other data. (A fine-tuned run's came from its init, which a resume does not read.)
-        let started_fresh = TrainConfig::parse(&info.train_config).is_ok_and(|c| c.init.is_none());
-        anyhow::ensure!(
-            resumed.is_none() || !started_fresh || info.policy == policy_config,
-            "{} was trained on other data (its inputs' normalisation differs); resume with the dataset it was \
-             started with",
-            dir.display()
         );
         policy_config = info.policy;
     }
@@ -268,6 +261,14 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         // can be spelt another way (runs started before paths were made absolute), and a resume
         // reads the run's own checkpoints, not `init`.
         let mut started = TrainConfig::parse(&info.train_config)?;
+        // A run started afresh normalised by its dataset's statistics: other statistics on resume
+        // mean other data. (A fine-tuned run's came from its init, which a resume does not read.)
+        anyhow::ensure!(
+            started.init.is_some() || info.policy == data_normalisation,
+            "{} was trained on other data (its inputs' normalisation differs); resume with the dataset it was \
+             started with",
+            dir.display()
+        );
         started.optim.epochs = config.optim.epochs;
         started.eval = config.eval.clone();
         started.dataset.clone_from(&config.dataset);
