@@ -13,6 +13,8 @@
 //! instead (2.1x fewer multiplications). On other devices the layer uses candle's `conv2d`
 //! (cuDNN on CUDA).
 
+use std::sync::Mutex;
+
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
@@ -333,33 +335,37 @@ pub(crate) fn parallel_backward<T: WithDType, S: Send>(
 
 /// The forward pass in the faster form: Winograd's for the light trunk's 4x4 stride-2 kernels
 /// over enough channels and images, im2col + gemm for every other.
+/// With `keep`, the Winograd form also returns its transformed inputs for the backward.
 fn forward<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
     bias: &[T],
     relu: bool,
+    keep: bool,
     g: &ConvGeometry,
     d: &Dims,
-) -> Vec<T> {
+) -> (Vec<T>, Option<Vec<T>>) {
     if winograd_conv::applies(g, d, x.len() / d.image()) {
-        winograd_conv::forward(x, weight, bias, relu, g, d)
+        winograd_conv::forward(x, weight, bias, relu, keep, g, d)
     } else {
-        forward_im2col(x, weight, bias, relu, g, d)
+        (forward_im2col(x, weight, bias, relu, g, d), None)
     }
 }
 
 /// The backward pass in the same form as [`forward`]'s.
+#[allow(clippy::too_many_arguments)] // the im2col backward's, and what the forward kept
 fn backward<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
     grad: &[T],
     relu_out: Option<&[T]>,
+    kept: Option<&[T]>,
     need_dx: bool,
     g: &ConvGeometry,
     d: &Dims,
 ) -> Gradients<T> {
     if winograd_conv::applies(g, d, x.len() / d.image()) {
-        winograd_conv::backward(x, weight, grad, relu_out, need_dx, g, d)
+        winograd_conv::backward(x, weight, grad, relu_out, kept, need_dx, g, d)
     } else {
         backward_im2col(x, weight, grad, relu_out, need_dx, g, d)
     }
@@ -371,6 +377,11 @@ fn backward<T: WithDType + nalgebra::RealField>(
 struct Conv2dOp {
     geometry: ConvGeometry,
     relu: bool,
+    /// Whether a backward will follow, so that the forward keeps what it can give it.
+    keep: bool,
+    /// The Winograd form's transformed inputs, from the forward to the backward: transforming
+    /// them again was 7% of a training step (`winograd_conv::forward`).
+    kept: Mutex<Option<CpuStorage>>,
 }
 
 impl Conv2dOp {
@@ -405,16 +416,23 @@ impl CustomOp3 for Conv2dOp {
         let d = self.dims(l1.shape(), l2.shape())?;
         let n = l1.shape().dims()[0];
         let shape = Shape::from((n, d.out_channels, d.output.0, d.output.1));
-        let (g, relu) = (&self.geometry, self.relu);
-        let out = match (s1, s2, s3) {
+        let (g, relu, keep) = (&self.geometry, self.relu, self.keep);
+        fn stored<T: WithDType>((out, kept): (Vec<T>, Option<Vec<T>>)) -> (CpuStorage, Option<CpuStorage>) {
+            (T::to_cpu_storage_owned(out), kept.map(T::to_cpu_storage_owned))
+        }
+        let (out, kept) = match (s1, s2, s3) {
             (CpuStorage::F32(x), CpuStorage::F32(w), CpuStorage::F32(b)) => {
-                CpuStorage::F32(forward(contiguous(x, l1)?, contiguous(w, l2)?, contiguous(b, l3)?, relu, g, &d))
+                stored(forward(contiguous(x, l1)?, contiguous(w, l2)?, contiguous(b, l3)?, relu, keep, g, &d))
             }
             (CpuStorage::F64(x), CpuStorage::F64(w), CpuStorage::F64(b)) => {
-                CpuStorage::F64(forward(contiguous(x, l1)?, contiguous(w, l2)?, contiguous(b, l3)?, relu, g, &d))
+                stored(forward(contiguous(x, l1)?, contiguous(w, l2)?, contiguous(b, l3)?, relu, keep, g, &d))
             }
             _ => candle_core::bail!("the convolution supports f32 and f64, not {:?}", s1.dtype()),
         };
+        // A poisoned lock only costs the backward the transforms again.
+        if let Ok(mut slot) = self.kept.lock() {
+            *slot = kept;
+        }
         Ok((out, shape))
     }
 
@@ -430,9 +448,12 @@ impl CustomOp3 for Conv2dOp {
         let relu_out = self.relu.then_some(res);
         // An input that is no variable and comes from none (the images) needs no gradient.
         let need_dx = x.track_op();
+        // Taken, so that a second backward of the same graph transforms again.
+        let kept = self.kept.lock().ok().and_then(|mut slot| slot.take());
+        let kept = kept.as_ref();
         let grads = match x.dtype() {
-            DType::F32 => gradients::<f32>(x, weight, grad, relu_out, need_dx, &self.geometry, &d)?,
-            DType::F64 => gradients::<f64>(x, weight, grad, relu_out, need_dx, &self.geometry, &d)?,
+            DType::F32 => gradients::<f32>(x, weight, grad, relu_out, kept, need_dx, &self.geometry, &d)?,
+            DType::F64 => gradients::<f64>(x, weight, grad, relu_out, kept, need_dx, &self.geometry, &d)?,
             other => candle_core::bail!("the convolution supports f32 and f64, not {other:?}"),
         };
         let (dx, dw, db) = grads;
@@ -441,19 +462,22 @@ impl CustomOp3 for Conv2dOp {
 }
 
 /// The gradients of `x` (when `need_dx`), `weight` and `bias`, on the CPU.
+#[allow(clippy::too_many_arguments)] // the backward's, as tensors
 fn gradients<T: WithDType + nalgebra::RealField>(
     x: &Tensor,
     weight: &Tensor,
     grad: &Tensor,
     relu_out: Option<&Tensor>,
+    kept: Option<&CpuStorage>,
     need_dx: bool,
     g: &ConvGeometry,
     d: &Dims,
 ) -> Result<(Option<Tensor>, Tensor, Tensor)> {
     let device = x.device();
+    let kept = kept.map(T::cpu_storage_as_slice).transpose()?;
     let tensors: Vec<&Tensor> = [x, weight, grad].into_iter().chain(relu_out).collect();
     with_slices::<T, _>(&tensors, |v| {
-        let grads = backward(v[0], v[1], v[2], v.get(3).copied(), need_dx, g, d);
+        let grads = backward(v[0], v[1], v[2], v.get(3).copied(), kept, need_dx, g, d);
         let dx = grads.x.map(|dx| Tensor::from_vec(dx, x.shape(), device)).transpose()?;
         let dw = Tensor::from_vec(grads.weight, v[1].len(), device)?;
         let db = Tensor::from_vec(grads.bias, d.out_channels, device)?;
@@ -508,7 +532,9 @@ impl Conv {
                 Some(b) => b.clone(),
                 None => Tensor::zeros(o, x.dtype(), x.device())?,
             };
-            return x.contiguous()?.apply_op3(&weight, &bias, Conv2dOp { geometry: g, relu: self.relu });
+            let keep = x.track_op() || weight.track_op() || bias.track_op();
+            let op = Conv2dOp { geometry: g, relu: self.relu, keep, kept: Mutex::new(None) };
+            return x.contiguous()?.apply_op3(&weight, &bias, op);
         }
         if g.kernel.0 != g.kernel.1 || g.stride.0 != g.stride.1 || g.padding.0 != g.padding.1 {
             candle_core::bail!("off the CPU only square convolutions are supported, got {g:?}")

@@ -82,6 +82,11 @@ impl Tiling {
         self.group * self.per_image()
     }
 
+    /// Values of one group's transformed inputs V, `[16][4c][columns]`.
+    fn transformed_len(&self) -> usize {
+        XI * self.phases * self.columns()
+    }
+
     /// Columns of one row of tiles over the group's images.
     fn run(&self) -> usize {
         self.group * self.tiles.1
@@ -239,15 +244,18 @@ fn transformed_inputs<T: WithDType>(images: &[T], v: &mut [T], s: &mut Transform
     }
 }
 
-/// `out[i] = conv(x[i]) + bias`, then the ReLU if asked for, for every image.
+/// `out[i] = conv(x[i]) + bias`, then the ReLU if asked for, for every image; with `keep`, also
+/// the transformed inputs V of every group, `[group][16][4c][columns]`, for [`backward`] (which
+/// would otherwise transform the same inputs again).
 pub(crate) fn forward<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
     bias: &[T],
     relu: bool,
+    keep: bool,
     g: &ConvGeometry,
     d: &Dims,
-) -> Vec<T> {
+) -> (Vec<T>, Option<Vec<T>>) {
     let images = x.len() / d.image();
     let t = Tiling::new(g, d, images);
     let (o, cp, columns, (th, tw)) = (d.out_channels, t.phases, t.columns(), t.tiles);
@@ -255,54 +263,64 @@ pub(crate) fn forward<T: WithDType + nalgebra::RealField>(
     let (oh, ow) = d.output;
     let plane = oh * ow;
     let mut out = vec![T::zero(); images * o * plane];
-    out.par_chunks_mut(t.group * o * plane)
-        .zip(x.par_chunks(t.group * d.image()))
-        .with_min_len(per_thread(images.div_ceil(t.group)))
-        .for_each_init(
-            || (vec![T::zero(); XI * cp * columns], vec![T::zero(); XI * o * columns], TransformScratch::new(&t)),
-            |(v, m, s), (out, group)| {
-                transformed_inputs(group, v, s, &t, d);
-                for xi in 0..XI {
-                    view_mut(&mut m[xi * o * columns..(xi + 1) * o * columns], columns, o).gemm(
-                        T::one(),
-                        &view(&v[xi * cp * columns..(xi + 1) * cp * columns], columns, cp),
-                        &view(&u[xi * o * cp..(xi + 1) * o * cp], cp, o),
-                        T::zero(),
-                    );
+    let one_group = |v: &mut [T], m: &mut [T], s: &mut TransformScratch<T>, out: &mut [T], inputs: &[T]| {
+        transformed_inputs(inputs, v, s, &t, d);
+        for xi in 0..XI {
+            view_mut(&mut m[xi * o * columns..(xi + 1) * o * columns], columns, o).gemm(
+                T::one(),
+                &view(&v[xi * cp * columns..(xi + 1) * cp * columns], columns, cp),
+                &view(&u[xi * o * cp..(xi + 1) * o * cp], cp, o),
+                T::zero(),
+            );
+        }
+        // A^T m A with A^T = [1 1 1 0; 0 1 -1 0; 0 1 1 1]: along y for a row of tiles,
+        // then along x tile by tile, with the bias and the ReLU.
+        let run = t.run();
+        for (oc, &b) in bias.iter().enumerate() {
+            for ty in 0..th {
+                let at = |xi: usize| &m[(xi * o + oc) * columns + ty * run..][..run];
+                for j in 0..4 {
+                    let (m0, m1, m2, m3) = (at(j), at(4 + j), at(8 + j), at(12 + j));
+                    let slot = |r: usize| (4 * r + j) * run;
+                    rowwise3(&mut s.partial[slot(0)..][..run], m0, m1, m2, |a, b, c| a + b + c);
+                    rowwise(&mut s.partial[slot(1)..][..run], m1, m2, |b, c| b - c);
+                    rowwise3(&mut s.partial[slot(2)..][..run], m1, m2, m3, |b, c, d| b + c + d);
                 }
-                // A^T m A with A^T = [1 1 1 0; 0 1 -1 0; 0 1 1 1]: along y for a row of tiles,
-                // then along x tile by tile, with the bias and the ReLU.
-                let run = t.run();
-                for (oc, &b) in bias.iter().enumerate() {
-                    for ty in 0..th {
-                        let at = |xi: usize| &m[(xi * o + oc) * columns + ty * run..][..run];
-                        for j in 0..4 {
-                            let (m0, m1, m2, m3) = (at(j), at(4 + j), at(8 + j), at(12 + j));
-                            let slot = |r: usize| (4 * r + j) * run;
-                            rowwise3(&mut s.partial[slot(0)..][..run], m0, m1, m2, |a, b, c| a + b + c);
-                            rowwise(&mut s.partial[slot(1)..][..run], m1, m2, |b, c| b - c);
-                            rowwise3(&mut s.partial[slot(2)..][..run], m1, m2, m3, |b, c, d| b + c + d);
-                        }
-                        for (i, out) in out.chunks_exact_mut(o * plane).enumerate() {
-                            let out = &mut out[oc * plane..(oc + 1) * plane];
-                            for r in 0..TILE.min(oh - TILE * ty) {
-                                let z = |j: usize| &s.partial[(4 * r + j) * run + i * tw..][..tw];
-                                let (z0, z1, z2, z3) = (z(0), z(1), z(2), z(3));
-                                let y = TILE * ty + r;
-                                for (tx, outputs) in out[y * ow..(y + 1) * ow].chunks_mut(TILE).enumerate() {
-                                    let values = [z0[tx] + z1[tx] + z2[tx], z1[tx] - z2[tx], z1[tx] + z2[tx] + z3[tx]];
-                                    for (out, value) in outputs.iter_mut().zip(values) {
-                                        let value = value + b;
-                                        *out = if relu && value < T::zero() { T::zero() } else { value };
-                                    }
-                                }
+                for (i, out) in out.chunks_exact_mut(o * plane).enumerate() {
+                    let out = &mut out[oc * plane..(oc + 1) * plane];
+                    for r in 0..TILE.min(oh - TILE * ty) {
+                        let z = |j: usize| &s.partial[(4 * r + j) * run + i * tw..][..tw];
+                        let (z0, z1, z2, z3) = (z(0), z(1), z(2), z(3));
+                        let y = TILE * ty + r;
+                        for (tx, outputs) in out[y * ow..(y + 1) * ow].chunks_mut(TILE).enumerate() {
+                            let values = [z0[tx] + z1[tx] + z2[tx], z1[tx] - z2[tx], z1[tx] + z2[tx] + z3[tx]];
+                            for (out, value) in outputs.iter_mut().zip(values) {
+                                let value = value + b;
+                                *out = if relu && value < T::zero() { T::zero() } else { value };
                             }
                         }
                     }
                 }
-            },
+            }
+        }
+    };
+    let outputs = out.par_chunks_mut(t.group * o * plane).zip(x.par_chunks(t.group * d.image()));
+    let min_len = per_thread(images.div_ceil(t.group));
+    let scratch = || (vec![T::zero(); XI * o * columns], TransformScratch::new(&t));
+    if keep {
+        let mut kept = vec![T::zero(); images.div_ceil(t.group) * t.transformed_len()];
+        outputs
+            .zip(kept.par_chunks_mut(t.transformed_len()))
+            .with_min_len(min_len)
+            .for_each_init(scratch, |(m, s), ((out, inputs), v)| one_group(v, m, s, out, inputs));
+        (out, Some(kept))
+    } else {
+        outputs.with_min_len(min_len).for_each_init(
+            || (vec![T::zero(); t.transformed_len()], scratch()),
+            |(v, (m, s)), (out, inputs)| one_group(v, m, s, out, inputs),
         );
-    out
+        (out, None)
+    }
 }
 
 /// Per-thread sums and scratch buffers of [`backward`].
@@ -437,12 +455,15 @@ fn input_gradients<T: WithDType>(dv: &[T], dx: &mut [T], s: &mut TransformScratc
     }
 }
 
-/// The gradients given the output's, `grad` (and the output `relu_out` when a ReLU followed).
+/// The gradients given the output's, `grad` (and the output `relu_out` when a ReLU followed),
+/// with the transformed inputs the forward `kept`, or transforming them again.
+#[allow(clippy::too_many_arguments)] // the im2col backward's, and what the forward kept
 pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
     grad: &[T],
     relu_out: Option<&[T]>,
+    kept: Option<&[T]>,
     need_dx: bool,
     g: &ConvGeometry,
     d: &Dims,
@@ -456,7 +477,7 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
     let scratch = || BackwardScratch {
         du: zeros(XI * cp * o),
         db: zeros(o),
-        v: zeros(XI * cp * columns),
+        v: if kept.is_some() { Vec::new() } else { zeros(t.transformed_len()) },
         dm: zeros(XI * o * columns),
         dm_t: zeros(o * columns),
         dv: if need_dx { zeros(XI * cp * columns) } else { Vec::new() },
@@ -465,16 +486,28 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
     };
     let step = |mut s: BackwardScratch<T>, (k, dx): (usize, Option<&mut [T]>)| {
         let group = k * t.group..(k * t.group + t.group).min(images);
-        transformed_inputs(&x[group.start * d.image()..group.end * d.image()], &mut s.v, &mut s.transforms, &t, d);
         let outputs = group.start * out_len..group.end * out_len;
         transformed_output_gradients(&grad[outputs.clone()], relu_out.map(|y| &y[outputs]), &mut s, &t, d);
+        let v = match kept {
+            Some(kept) => &kept[k * t.transformed_len()..][..t.transformed_len()],
+            None => {
+                transformed_inputs(
+                    &x[group.start * d.image()..group.end * d.image()],
+                    &mut s.v,
+                    &mut s.transforms,
+                    &t,
+                    d,
+                );
+                &s.v
+            }
+        };
         for xi in 0..XI {
             let dm = &s.dm[xi * o * columns..(xi + 1) * o * columns];
             transpose(dm, o, columns, &mut s.dm_t);
             view_mut(&mut s.du[xi * cp * o..(xi + 1) * cp * o], o, cp).gemm(
                 T::one(),
                 &view(&s.dm_t, o, columns),
-                &view(&s.v[xi * cp * columns..(xi + 1) * cp * columns], columns, cp),
+                &view(&v[xi * cp * columns..(xi + 1) * cp * columns], columns, cp),
                 T::one(),
             );
             if need_dx {
@@ -539,19 +572,23 @@ mod tests {
             let weight = values(o * c * 16, 2);
             let bias = values(o, 3);
             for relu in [false, true] {
-                let ours = forward(&x, &weight, &bias, relu, &g, &d);
+                let (ours, kept) = forward(&x, &weight, &bias, relu, true, &g, &d);
                 let theirs = conv::forward_im2col(&x, &weight, &bias, relu, &g, &d);
                 assert_close(&ours, &theirs, "forward");
+                assert_eq!(forward(&x, &weight, &bias, relu, false, &g, &d), (ours.clone(), None), "kept or not");
                 let grad = values(ours.len(), 4);
                 let relu_out = relu.then_some(ours.as_slice());
-                let ours = backward(&x, &weight, &grad, relu_out, true, &g, &d);
                 let theirs = conv::backward_im2col(&x, &weight, &grad, relu_out, true, &g, &d);
-                assert_close(ours.x.as_ref().expect("dx"), theirs.x.as_ref().expect("dx"), "dx");
-                assert_close(&ours.weight, &theirs.weight, "dW");
-                assert_close(&ours.bias, &theirs.bias, "db");
-                let without_dx = backward(&x, &weight, &grad, relu_out, false, &g, &d);
-                assert!(without_dx.x.is_none());
-                assert_close(&without_dx.weight, &theirs.weight, "dW without dx");
+                // With the forward's transformed inputs and with them transformed again.
+                for kept in [kept.as_deref(), None] {
+                    let ours = backward(&x, &weight, &grad, relu_out, kept, true, &g, &d);
+                    assert_close(ours.x.as_ref().expect("dx"), theirs.x.as_ref().expect("dx"), "dx");
+                    assert_close(&ours.weight, &theirs.weight, "dW");
+                    assert_close(&ours.bias, &theirs.bias, "db");
+                    let without_dx = backward(&x, &weight, &grad, relu_out, kept, false, &g, &d);
+                    assert!(without_dx.x.is_none());
+                    assert_close(&without_dx.weight, &theirs.weight, "dW without dx");
+                }
             }
         }
     }
