@@ -472,6 +472,8 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
     let t = Tiling::new(g, d, images);
     let (o, cp, columns) = (d.out_channels, t.phases, t.columns());
     let u_t = transformed_weights(weight, d, true);
+    // Kept by a forward that grouped the images the same way (the same number of threads).
+    let kept = kept.filter(|kept| kept.len() == images.div_ceil(t.group) * t.transformed_len());
     let out_len = o * d.output.0 * d.output.1;
     let zeros = |n| vec![T::zero(); n];
     let scratch = || BackwardScratch {
@@ -579,8 +581,10 @@ mod tests {
                 let grad = values(ours.len(), 4);
                 let relu_out = relu.then_some(ours.as_slice());
                 let theirs = conv::backward_im2col(&x, &weight, &grad, relu_out, true, &g, &d);
-                // With the forward's transformed inputs and with them transformed again.
-                for kept in [kept.as_deref(), None] {
+                // With the forward's transformed inputs, with them transformed again, and with
+                // a kept buffer of another grouping (ignored).
+                let other_grouping = kept.as_ref().map(|kept| kept[..kept.len() / 2].to_vec());
+                for kept in [kept.as_deref(), None, other_grouping.as_deref()] {
                     let ours = backward(&x, &weight, &grad, relu_out, kept, true, &g, &d);
                     assert_close(ours.x.as_ref().expect("dx"), theirs.x.as_ref().expect("dx"), "dx");
                     assert_close(&ours.weight, &theirs.weight, "dW");
