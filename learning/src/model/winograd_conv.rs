@@ -87,6 +87,11 @@ impl Tiling {
         XI * self.phases * self.columns()
     }
 
+    /// Values of every group's transformed inputs, as the forward keeps them.
+    fn kept_len(&self, images: usize) -> usize {
+        images.div_ceil(self.group) * self.transformed_len()
+    }
+
     /// Columns of one row of tiles over the group's images.
     fn run(&self) -> usize {
         self.group * self.tiles.1
@@ -308,7 +313,7 @@ pub(crate) fn forward<T: WithDType + nalgebra::RealField>(
     let min_len = per_thread(images.div_ceil(t.group));
     let scratch = || (vec![T::zero(); XI * o * columns], TransformScratch::new(&t));
     if keep {
-        let mut kept = vec![T::zero(); images.div_ceil(t.group) * t.transformed_len()];
+        let mut kept = vec![T::zero(); t.kept_len(images)];
         outputs
             .zip(kept.par_chunks_mut(t.transformed_len()))
             .with_min_len(min_len)
@@ -473,7 +478,7 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
     let (o, cp, columns) = (d.out_channels, t.phases, t.columns());
     let u_t = transformed_weights(weight, d, true);
     // Kept by a forward that grouped the images the same way (the same number of threads).
-    let kept = kept.filter(|kept| kept.len() == images.div_ceil(t.group) * t.transformed_len());
+    let kept = kept.filter(|kept| kept.len() == t.kept_len(images));
     let out_len = o * d.output.0 * d.output.1;
     let zeros = |n| vec![T::zero(); n];
     let scratch = || BackwardScratch {
