@@ -548,7 +548,8 @@ assert a.min() >= -1.0 and a.max() <= 1.0
 assert demo["rewards"].shape == (n,) and demo["rewards"][-1] == 1.0 and demo["dones"][-1] == 1
 shapes = {"rgb": (90, 120, 3), "rgb_wrist": (90, 120, 3), "depth": (90, 120, 1), "depth_wrist": (90, 120, 1),
           "scan": (100,), "proprio": (10,), "proprio_nav": (2,), "gt_nav": (4,), "object": (7,),
-          "object_in_base": (9,), "articulations": (5,), "arm_target": (9,), "gripper": (2,)}
+          "object_in_base": (9,), "articulations": (5,), "arm_target": (9,), "gripper": (2,),
+          "trash": (3,), "trash_in_base": (3,), "trash_can": (3,), "trash_can_in_base": (4,)}
 for group in ("obs", "next_obs"):
     assert sorted(demo[group].keys()) == sorted(shapes), sorted(demo[group].keys())
     for key, shape in shapes.items():

@@ -97,6 +97,46 @@ fn the_bowl_in_the_base_frame_is_its_world_pose_seen_from_the_base() {
 }
 
 #[test]
+fn the_trash_and_its_can_are_recorded_in_the_world_and_seen_from_the_base() {
+    use momart_sim::episode::LowDimRecord;
+    let mut config = EnvConfig::new("table-cleanup-to-sink");
+    config.observe.cameras = false;
+    let env = Env::new(config, 3).unwrap();
+    let pose = |name: &str| *env.world().bodies[env.scene().body(name).unwrap()].position();
+    let (trash, can) = (pose("trash"), pose("trash_can"));
+    let record = LowDimRecord::of(&env);
+    assert_eq!(record.trash, Some(trash.translation.to_array()));
+    let recorded_can = record.trash_can.unwrap();
+    assert_eq!(recorded_can[..2], [can.translation.x, can.translation.y]);
+    assert!((recorded_can[2] - yaw(&can)).abs() < 1e-5, "{recorded_can:?}");
+    // The trash starts in the bowl: just above its floor, within its rim.
+    let bowl = record.object;
+    assert!((trash.translation.x - bowl[0]).hypot(trash.translation.y - bowl[1]) < 0.03, "{trash:?} {bowl:?}");
+
+    let base = base_pose(&env);
+    let local = base.inverse() * trash.translation;
+    let got = record.trash_in_base().unwrap();
+    for (g, e) in got.iter().zip([local.x, local.y, trash.translation.z]) {
+        assert!((g - e).abs() < 1e-4, "trash in base {got:?}, expected {local:?}");
+    }
+    let local_can = base.inverse() * can;
+    let relative_yaw = yaw(&local_can);
+    let got = record.trash_can_in_base().unwrap();
+    let expected = [local_can.translation.x, local_can.translation.y, relative_yaw.sin(), relative_yaw.cos()];
+    for (g, e) in got.iter().zip(expected) {
+        assert!((g - e).abs() < 1e-4, "trash can in base {got:?}, expected {expected:?}");
+    }
+
+    // A record written before the keys existed reads without them, and has no such keys.
+    let mut json = serde_json::to_value(&record).unwrap();
+    for key in ["trash", "trash_can"] {
+        json.as_object_mut().unwrap().remove(key);
+    }
+    let old: LowDimRecord = serde_json::from_value(json).unwrap();
+    assert_eq!((old.trash, old.trash_can, old.trash_in_base(), old.trash_can_in_base()), (None, None, None, None));
+}
+
+#[test]
 fn the_articulations_are_how_far_each_part_is_open() {
     use momart_sim::episode::{ARTICULATED_PARTS, LowDimRecord};
     let mut config = EnvConfig::new("table-setup-from-dishwasher");

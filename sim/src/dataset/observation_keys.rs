@@ -58,9 +58,11 @@ pub const CAMERA_KEYS: [&str; 4] = ["rgb", "rgb_wrist", "depth", "depth_wrist"];
 /// derived from `object` and `gt_nav`: no recording stores it), `articulations` (5, see
 /// [`crate::episode::ARTICULATED_PARTS`]), `arm_target` (9, see
 /// [`crate::episode::LowDimRecord::arm_target`]), `gripper` (2, see
-/// [`crate::episode::LowDimRecord::gripper`]). Camera, scan, articulation, arm target and gripper
-/// keys are left out when the episode has none (the last three: absent from episodes recorded
-/// before the keys existed).
+/// [`crate::episode::LowDimRecord::gripper`]), `trash` (3, see
+/// [`crate::episode::LowDimRecord::trash`]), `trash_in_base` (3, derived), `trash_can` (3, see
+/// [`crate::episode::LowDimRecord::trash_can`]), `trash_can_in_base` (4, derived). Camera, scan,
+/// articulation, arm target, gripper and trash keys are left out when the episode has none (the
+/// recorded low-dimensional ones: absent from episodes recorded before the keys existed).
 /// `steps` indexes observations; `actions` over `steps` needs
 /// `steps.end <= episode.steps()`.
 pub fn observation_arrays(e: &EpisodeData, steps: Range<usize>) -> Vec<KeyArray> {
@@ -117,6 +119,10 @@ fn arrays(head: &[RgbdFrame], wrist: &[RgbdFrame], scans: &[Vec<f32>], lowdim: &
     keys.extend(recorded_key("articulations", lowdim, |o| o.articulations));
     keys.extend(recorded_key("arm_target", lowdim, |o| o.arm_target));
     keys.extend(recorded_key("gripper", lowdim, |o| o.gripper));
+    keys.extend(recorded_key("trash", lowdim, |o| o.trash));
+    keys.extend(recorded_key("trash_in_base", lowdim, LowDimRecord::trash_in_base));
+    keys.extend(recorded_key("trash_can", lowdim, |o| o.trash_can));
+    keys.extend(recorded_key("trash_can_in_base", lowdim, LowDimRecord::trash_can_in_base));
     keys
 }
 

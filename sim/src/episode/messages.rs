@@ -48,6 +48,17 @@ pub struct LowDimRecord {
     /// episodes recorded before it was added.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gripper: Option<[f32; 2]>,
+    /// The piece of trash's position in the world, zeros where the scene has none. The bowl's
+    /// pose does not say whether it has been emptied: without this, a bowl on its way to the
+    /// trash can and one on its way to the sink look the same. Privileged: `trash`; absent from
+    /// episodes recorded before it was added.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trash: Option<[f32; 3]>,
+    /// The trash can's floor centre and heading in the world: x, y (m), yaw (rad). Tasks that
+    /// empty a bowl place it at random along the south wall, where nothing else observed says
+    /// where it is. Privileged: `trash_can`; absent from episodes recorded before it was added.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trash_can: Option<[f32; 3]>,
 }
 
 /// The parts whose openings `articulations` holds, in its order. The bowl's position says where
@@ -67,11 +78,16 @@ impl LowDimRecord {
     pub fn with_proprio(env: &Env, proprio: Proprioception) -> Self {
         let base = env.world().bodies[env.robot().base].position();
         let forward = base.rotation * rapier3d::math::Vector::X;
-        let object = env.scene().body(names::BOWL).map_or([0.0; 7], |b| {
-            let p = env.world().bodies[b].position();
+        let pose_of = |name: &str| env.scene().body(name).map(|b| *env.world().bodies[b].position());
+        let object = pose_of(names::BOWL).map_or([0.0; 7], |p| {
             let [x, y, z] = p.translation.to_array();
             let [qx, qy, qz, qw] = p.rotation.to_array();
             [x, y, z, qx, qy, qz, qw]
+        });
+        let trash = pose_of(names::TRASH).map_or([0.0; 3], |p| p.translation.to_array());
+        let trash_can = pose_of(names::TRASH_CAN).map_or([0.0; 3], |p| {
+            let forward = p.rotation * rapier3d::math::Vector::X;
+            [p.translation.x, p.translation.y, forward.y.atan2(forward.x)]
         });
         Self {
             step: env.step_count(),
@@ -84,6 +100,8 @@ impl LowDimRecord {
             ),
             arm_target: Some(arm_target(env)),
             gripper: Some(GripperController::finger_openings(env.robot(), env.world())),
+            trash: Some(trash),
+            trash_can: Some(trash_can),
         }
     }
 
@@ -101,6 +119,12 @@ impl LowDimRecord {
         }
         if let Some(gripper) = &self.gripper {
             stats.push("gripper", gripper);
+        }
+        if let Some(trash) = &self.trash {
+            stats.push("trash", trash);
+        }
+        if let Some(trash_can) = &self.trash_can {
+            stats.push("trash_can", trash_can);
         }
     }
 
@@ -121,12 +145,36 @@ impl LowDimRecord {
         if self.object == [0.0; 7] {
             return [0.0; 9];
         }
-        let [bx, by, yaw] = self.base_pose;
         let [x, y, z, qx, qy, qz, qw] = self.object;
+        let q = Rotation::from_rotation_z(-self.base_pose[2]) * Rotation::from_xyzw(qx, qy, qz, qw).normalize();
+        pose_as_nine(self.in_base([x, y, z]), q)
+    }
+
+    /// The trash's position in the base frame (`trash_in_base`, as [`Self::object_in_base`]
+    /// writes a position), zeros where there is none; `None` where [`Self::trash`] is not
+    /// recorded.
+    pub fn trash_in_base(&self) -> Option<[f32; 3]> {
+        let trash = self.trash?;
+        Some(if trash == [0.0; 3] { trash } else { self.in_base(trash) })
+    }
+
+    /// The trash can in the base frame (`trash_can_in_base`): its floor centre's x forward and y
+    /// left, then the sine and cosine of its heading relative to the base's (no jump where an
+    /// angle wraps); `None` where [`Self::trash_can`] is not recorded.
+    pub fn trash_can_in_base(&self) -> Option<[f32; 4]> {
+        let [x, y, yaw] = self.trash_can?;
+        let [bx, by, _] = self.in_base([x, y, 0.0]);
+        let (s, c) = (yaw - self.base_pose[2]).sin_cos();
+        Some([bx, by, s, c])
+    }
+
+    /// A world position in the base frame: x forward, y left, z unchanged (the base moves on the
+    /// floor).
+    fn in_base(&self, [x, y, z]: [f32; 3]) -> [f32; 3] {
+        let [bx, by, yaw] = self.base_pose;
         let (dx, dy) = (x - bx, y - by);
         let (s, c) = yaw.sin_cos();
-        let q = Rotation::from_rotation_z(-yaw) * Rotation::from_xyzw(qx, qy, qz, qw).normalize();
-        pose_as_nine([c * dx + s * dy, -s * dx + c * dy, z], q)
+        [c * dx + s * dy, -s * dx + c * dy, z]
     }
 }
 
