@@ -367,9 +367,11 @@ fn open_loop_scores_leave_shown_mistakes_out() {
 #[test]
 fn the_recipes_are_configs_and_the_second_stage_starts_from_the_first() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("recipes");
-    for (name, algorithm) in
-        [("table-setup-bc-rnn", Algorithm::BcRnn), ("table-setup-bc-tiered-rnn", Algorithm::BcTieredRnn)]
-    {
+    for (name, algorithm) in [
+        ("table-setup-bc-rnn", Algorithm::BcRnn),
+        ("table-setup-bc-tiered-rnn", Algorithm::BcTieredRnn),
+        ("table-cleanup-to-sink-bc-rnn", Algorithm::BcRnn),
+    ] {
         let first = TrainConfig::load(&dir.join(format!("{name}.toml"))).expect("first stage");
         let second = TrainConfig::load(&dir.join(format!("{name}-finetune.toml"))).expect("second stage");
         assert_eq!(first.algorithm, algorithm, "{name}");
