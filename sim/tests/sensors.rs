@@ -127,7 +127,14 @@ fn the_trash_and_its_can_are_recorded_in_the_world_and_seen_from_the_base() {
         assert!((g - e).abs() < 1e-4, "trash can in base {got:?}, expected {expected:?}");
     }
 
-    // A record written before the keys existed reads without them, and has no such keys.
+    // A scene without them (the simple room of lift-bowl) has zeros, seen from anywhere.
+    let mut config = EnvConfig::new("lift-bowl");
+    config.observe.cameras = false;
+    let bare = LowDimRecord::of(&Env::new(config, 3).unwrap());
+    assert_eq!((bare.trash, bare.trash_can), (Some([0.0; 3]), Some([0.0; 3])));
+    assert_eq!((bare.trash_in_base(), bare.trash_can_in_base()), (Some([0.0; 3]), Some([0.0; 4])));
+
+    // A record written before the keys existed reads without them.
     let mut json = serde_json::to_value(&record).unwrap();
     for key in ["trash", "trash_can"] {
         json.as_object_mut().unwrap().remove(key);

@@ -160,9 +160,12 @@ impl LowDimRecord {
 
     /// The trash can in the base frame (`trash_can_in_base`): its floor centre's x forward and y
     /// left, then the sine and cosine of its heading relative to the base's (no jump where an
-    /// angle wraps); `None` where [`Self::trash_can`] is not recorded.
+    /// angle wraps), zeros where there is none; `None` where [`Self::trash_can`] is not recorded.
     pub fn trash_can_in_base(&self) -> Option<[f32; 4]> {
         let [x, y, yaw] = self.trash_can?;
+        if [x, y, yaw] == [0.0; 3] {
+            return Some([0.0; 4]);
+        }
         let [bx, by, _] = self.in_base([x, y, 0.0]);
         let (s, c) = (yaw - self.base_pose[2]).sin_cos();
         Some([bx, by, s, c])
