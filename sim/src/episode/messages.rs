@@ -76,8 +76,6 @@ impl LowDimRecord {
     /// The env's low-dimensional state now, its proprioception already known (from the step's
     /// observation).
     pub fn with_proprio(env: &Env, proprio: Proprioception) -> Self {
-        let base = env.world().bodies[env.robot().base].position();
-        let forward = base.rotation * rapier3d::math::Vector::X;
         let pose_of = |name: &str| env.scene().body(name).map(|b| *env.world().bodies[b].position());
         let object = pose_of(names::BOWL).map_or([0.0; 7], |p| {
             let [x, y, z] = p.translation.to_array();
@@ -85,14 +83,11 @@ impl LowDimRecord {
             [x, y, z, qx, qy, qz, qw]
         });
         let trash = pose_of(names::TRASH).map_or([0.0; 3], |p| p.translation.to_array());
-        let trash_can = pose_of(names::TRASH_CAN).map_or([0.0; 3], |p| {
-            let forward = p.rotation * rapier3d::math::Vector::X;
-            [p.translation.x, p.translation.y, forward.y.atan2(forward.x)]
-        });
+        let trash_can = pose_of(names::TRASH_CAN).map_or([0.0; 3], |p| on_floor(&p));
         Self {
             step: env.step_count(),
             proprio,
-            base_pose: [base.translation.x, base.translation.y, forward.y.atan2(forward.x)],
+            base_pose: on_floor(env.world().bodies[env.robot().base].position()),
             object,
             articulations: Some(
                 ARTICULATED_PARTS
@@ -179,6 +174,12 @@ impl LowDimRecord {
         let (s, c) = yaw.sin_cos();
         [c * dx + s * dy, -s * dx + c * dy, z]
     }
+}
+
+/// A pose on the floor as x, y (m) and the heading of its x axis (rad).
+fn on_floor(p: &Pose) -> [f32; 3] {
+    let forward = p.rotation * rapier3d::math::Vector::X;
+    [p.translation.x, p.translation.y, forward.y.atan2(forward.x)]
 }
 
 /// The arm controller's target in the base frame ([`LowDimRecord::arm_target`]).
