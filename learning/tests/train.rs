@@ -6,7 +6,8 @@ use std::path::Path;
 use momart_learning::data::DatasetCache;
 use momart_learning::eval::{ModeChoice, OpenLoopScore, RolloutSettings, WORST_STEPS, evaluate, score_open_loop};
 use momart_learning::train::{
-    Algorithm, TRAINED_WEIGHTS, TrainConfig, TrainProgress, epoch_dir, load_policy, prepare_cache, saved_epochs, train,
+    Algorithm, DetectorTrainConfig, TRAINED_WEIGHTS, TrainConfig, TrainProgress, best_dir, epoch_dir, load_policy,
+    prepare_cache, saved_epochs, train,
 };
 use momart_sim::episode::{EpisodeWriter, Source, read_episode};
 use momart_sim::{Action, Env, EnvConfig, Layout, ObservationSpec, exercise_action};
@@ -371,6 +372,7 @@ fn the_recipes_are_configs_and_the_second_stage_starts_from_the_first() {
         ("table-setup-bc-rnn", Algorithm::BcRnn),
         ("table-setup-bc-tiered-rnn", Algorithm::BcTieredRnn),
         ("table-cleanup-to-sink-bc-rnn", Algorithm::BcRnn),
+        ("table-cleanup-to-sink-bc-tiered-rnn", Algorithm::BcTieredRnn),
     ] {
         let first = TrainConfig::load(&dir.join(format!("{name}.toml"))).expect("first stage");
         let second = TrainConfig::load(&dir.join(format!("{name}-finetune.toml"))).expect("second stage");
@@ -380,6 +382,31 @@ fn the_recipes_are_configs_and_the_second_stage_starts_from_the_first() {
         assert_eq!((&second.algorithm, second.seed), (&first.algorithm, first.seed));
         assert!(second.optim.lr < first.optim.lr && second.optim.ema_decay > 0.0, "{name}");
     }
+}
+
+#[test]
+fn the_few_shot_recipes_start_from_the_standard_kitchens_and_differ_from_scratch_only_in_that() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("recipes");
+    let load = |name: &str| TrainConfig::load(&dir.join(format!("{name}.toml"))).expect(name);
+    let standard = load("table-setup-bc-rnn-finetune");
+    let fine_tuned = load("table-setup-shifted-fewshot-bc-rnn");
+    let scratch = load("table-setup-shifted-fewshot-bc-rnn-scratch");
+    assert_eq!(fine_tuned.init, Some(best_dir(&standard.out)));
+    assert_eq!(
+        (&fine_tuned.data, &fine_tuned.model, &fine_tuned.algorithm),
+        (&standard.data, &standard.model, &standard.algorithm)
+    );
+    assert_eq!((fine_tuned.eval.layout, fine_tuned.eval.episodes), (Layout::Shifted, 30));
+    assert_ne!(fine_tuned.out, scratch.out);
+    assert_eq!(scratch.init, None);
+    assert_eq!(TrainConfig { init: None, out: scratch.out.clone(), ..fine_tuned }, scratch);
+
+    let load = |name: &str| DetectorTrainConfig::load(&dir.join(format!("{name}.toml"))).expect(name);
+    let standard = load("table-setup-detector");
+    let few_shot = load("table-setup-shifted-fewshot-detector");
+    assert_eq!(few_shot.init.as_ref(), Some(&standard.out));
+    assert_eq!((&few_shot.data, &few_shot.model, &few_shot.optim), (&standard.data, &standard.model, &standard.optim));
+    assert_ne!(few_shot.dataset, standard.dataset);
 }
 
 #[test]
