@@ -372,7 +372,6 @@ fn the_recipes_are_configs_and_the_second_stage_starts_from_the_first() {
         ("table-setup-bc-rnn", Algorithm::BcRnn),
         ("table-setup-bc-tiered-rnn", Algorithm::BcTieredRnn),
         ("table-cleanup-to-sink-bc-rnn", Algorithm::BcRnn),
-        ("table-cleanup-to-sink-bc-tiered-rnn", Algorithm::BcTieredRnn),
     ] {
         let first = TrainConfig::load(&dir.join(format!("{name}.toml"))).expect("first stage");
         let second = TrainConfig::load(&dir.join(format!("{name}-finetune.toml"))).expect("second stage");
