@@ -7,7 +7,7 @@ mod common;
 
 use candle_core::{DType, Device, Tensor, Var};
 use common::{check_gradients, fixture, max_abs_diff, tensor};
-use momart_learning::model::{Gmm, Parameters, StackedLstm};
+use momart_learning::model::{Gmm, ImageEncoder, ImageEncoderConfig, ImageTrunk, Parameters, StackedLstm};
 use serde_json::Value;
 
 #[test]
@@ -143,4 +143,23 @@ fn the_image_encoder_trains_on_120x90_images_where_candles_conv_backward_would_f
         let norm = g.sqr().expect("sqr").sum_all().expect("sum").to_scalar::<f32>().expect("scalar");
         assert!(norm.is_finite() && norm > 0.0, "{name}: gradient norm {norm}");
     }
+}
+
+#[test]
+fn the_light_encoder_gives_a_training_batch_the_features_each_image_gets_alone() {
+    // Ten images run channels-last, the trunk's second and third layers in the Winograd form
+    // (partial tiles at these sizes); one image alone runs channels-first through im2col.
+    let params = Parameters::seeded(3, DType::F64, &Device::Cpu);
+    let config = ImageEncoderConfig { channels: 3, trunk: ImageTrunk::Light, keypoints: 4, features: 5 };
+    let encoder = ImageEncoder::new(config, params.var_builder()).expect("encoder");
+    let images = Tensor::rand(0f64, 1.0, (10, 3, 20, 26), &Device::Cpu).expect("images");
+    let batch = encoder.forward(&images, true).expect("batch");
+    for i in 0..10 {
+        let alone = encoder.forward(&images.narrow(0, i, 1).expect("image"), true).expect("alone");
+        let diff = max_abs_diff(&batch.narrow(0, i, 1).expect("row"), &alone);
+        assert!(diff < 1e-10, "image {i}: {diff}");
+    }
+    check_gradients(&params.vars(), 3, || {
+        encoder.forward(&images, true).expect("forward").sqr().expect("sqr").sum_all().expect("sum")
+    });
 }

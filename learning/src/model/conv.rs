@@ -6,21 +6,27 @@
 //! #1212). And not im2col over the whole batch as candle tensors: its columns are ~200 MB per
 //! layer at batch 8 x 10, and allocating, zeroing and summing such buffers (candle's backprop
 //! adds every gradient into a fresh zero tensor) spent more time in page faults than in
-//! arithmetic. Here each image's columns live in a per-thread buffer of about a megabyte, and the
-//! products are nalgebra's strided gemm (matrixmultiply): forward `out = W x cols`, backward
-//! `dW += dout x cols^T` and `dx = col2im(W^T x dout)`. Every size works. The light trunk's 4x4
-//! stride-2 kernels over 16 or more channels take the Winograd form of `winograd_conv.rs`
-//! instead (2.1x fewer multiplications). On other devices the layer uses candle's `conv2d`
-//! (cuDNN on CUDA).
+//! arithmetic. Here each image's patches live in a per-thread buffer of about a megabyte, and the
+//! products are nalgebra's strided gemm (matrixmultiply): forward `out = patches x W^T`, backward
+//! `dW += dout^T x patches` and `dx = scatter(dout x W)`. Every size works.
+//!
+//! Activations are either channels-first (`[n, c, h, w]`, PyTorch's and candle's) or
+//! channels-last (`[n, h, w, c]`), per layer input and output ([`ChannelOrder`]): the light
+//! trunk runs channels-last, so that the Winograd form of its 4x4 stride-2 kernels
+//! (`winograd_conv.rs`, 2.1x fewer multiplications) transforms whole vectors of channels. Either
+//! order is only a matter of strides for the products. On other devices the layer uses candle's
+//! `conv2d` (cuDNN on CUDA).
 
+use std::borrow::Cow;
 use std::sync::Mutex;
 
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
+use nalgebra::{DMatrixView, Dyn};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{contiguous, lane_sum, transpose, view, view_mut, with_slices};
+use super::cpu_buffers::{contiguous, gemm, lane_sum, strided, with_slices};
 use super::winograd_conv;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
@@ -50,6 +56,16 @@ impl ConvGeometry {
     }
 }
 
+/// How an activation's values are ordered.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ChannelOrder {
+    /// `[n, c, h, w]`: PyTorch's and candle's.
+    #[default]
+    First,
+    /// `[n, h, w, c]`: each pixel's channels contiguous.
+    Last,
+}
+
 /// The sizes of one call.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Dims {
@@ -57,9 +73,12 @@ pub(crate) struct Dims {
     pub(crate) input: (usize, usize),
     pub(crate) output: (usize, usize),
     pub(crate) out_channels: usize,
+    pub(crate) input_order: ChannelOrder,
+    pub(crate) output_order: ChannelOrder,
 }
 
 impl Dims {
+    /// Values of one patch: `c * kh * kw`.
     fn rows(&self, g: &ConvGeometry) -> usize {
         self.channels * g.kernel.0 * g.kernel.1
     }
@@ -68,6 +87,26 @@ impl Dims {
     }
     pub(crate) fn image(&self) -> usize {
         self.channels * self.input.0 * self.input.1
+    }
+}
+
+/// One image's `pixels x features` matrix (features: its channels, or its patches' values) as
+/// stored in `order` (channels-first: `[features][pixels]`), or the transpose of it.
+fn pixel_matrix<T: nalgebra::Scalar>(
+    data: &[T],
+    order: ChannelOrder,
+    pixels: usize,
+    features: usize,
+    transposed: bool,
+) -> DMatrixView<'_, T, Dyn, Dyn> {
+    let steps = match order {
+        ChannelOrder::First => (1, pixels),
+        ChannelOrder::Last => (features, 1),
+    };
+    if transposed {
+        strided(data, features, pixels, (steps.1, steps.0))
+    } else {
+        strided(data, pixels, features, steps)
     }
 }
 
@@ -125,7 +164,8 @@ fn scatter_add<T: WithDType>(values: &[T], input: &mut [T], step: usize) {
     }
 }
 
-/// One image `[c, h, w]` → its columns `[c*kh*kw, oh*ow]` (every entry written, once).
+/// One channels-first image `[c, h, w]` → its patches `[c*kh*kw][oh*ow]` (every entry written,
+/// once).
 fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims) {
     let (kh, kw) = g.kernel;
     let plane = d.plane();
@@ -150,7 +190,7 @@ fn im2col<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims)
     }
 }
 
-/// The adjoint of [`im2col`]: columns `[c*kh*kw, oh*ow]` added back into one image's gradient
+/// The adjoint of [`im2col`]: patches `[c*kh*kw][oh*ow]` added back into one image's gradient
 /// `[c, h, w]`.
 fn col2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims) {
     let (kh, kw) = g.kernel;
@@ -169,14 +209,127 @@ fn col2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims)
     }
 }
 
+/// For every output pixel and kernel offset, `f(patch offset, input pixel)` of a channels-last
+/// patch `[oh*ow][kh*kw*c]` (offsets in `(ki, kj, c)` order), the pixel `None` in the padding.
+fn for_each_tap(g: &ConvGeometry, d: &Dims, mut f: impl FnMut(usize, Option<usize>)) {
+    let ((h, w), (oh, ow), (kh, kw)) = (d.input, d.output, g.kernel);
+    let inside = |o: usize, stride: usize, k: usize, pad: usize, size: usize| {
+        (o * stride + k).checked_sub(pad).filter(|&i| i < size)
+    };
+    for oy in 0..oh {
+        for ox in 0..ow {
+            let patch = (oy * ow + ox) * kh * kw;
+            for ki in 0..kh {
+                let iy = inside(oy, g.stride.0, ki, g.padding.0, h);
+                for kj in 0..kw {
+                    let ix = inside(ox, g.stride.1, kj, g.padding.1, w);
+                    f(patch + ki * kw + kj, iy.zip(ix).map(|(y, x)| y * w + x));
+                }
+            }
+        }
+    }
+}
+
+/// One channels-last image `[h, w, c]` → its patches `[oh*ow][kh*kw*c]`, each tap's channels
+/// one contiguous copy.
+fn im2row<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims) {
+    let c = d.channels;
+    for_each_tap(g, d, |tap, pixel| {
+        let out = &mut cols[tap * c..(tap + 1) * c];
+        match pixel {
+            Some(p) => out.copy_from_slice(&image[p * c..(p + 1) * c]),
+            None => out.fill(T::zero()),
+        }
+    });
+}
+
+/// The adjoint of [`im2row`].
+fn row2im<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims) {
+    let c = d.channels;
+    for_each_tap(g, d, |tap, pixel| {
+        if let Some(p) = pixel {
+            let values = &cols[tap * c..(tap + 1) * c];
+            image[p * c..(p + 1) * c].iter_mut().zip(values).for_each(|(x, &v)| *x += v);
+        }
+    });
+}
+
+/// One image's patches in the input's order: `[c*kh*kw][oh*ow]` channels-first,
+/// `[oh*ow][kh*kw*c]` channels-last.
+fn patches<T: WithDType>(image: &[T], cols: &mut [T], g: &ConvGeometry, d: &Dims) {
+    match d.input_order {
+        ChannelOrder::First => im2col(image, cols, g, d),
+        ChannelOrder::Last => im2row(image, cols, g, d),
+    }
+}
+
+/// The adjoint of [`patches`].
+fn add_patches<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &Dims) {
+    match d.input_order {
+        ChannelOrder::First => col2im(cols, image, g, d),
+        ChannelOrder::Last => row2im(cols, image, g, d),
+    }
+}
+
+/// The weights `[o][c*kh*kw]` with each row in the patches' order: as they are for
+/// channels-first inputs, `(ki, kj, c)` for channels-last ones.
+fn patch_weights<'a, T: WithDType>(weight: &'a [T], g: &ConvGeometry, d: &Dims) -> Cow<'a, [T]> {
+    if d.input_order == ChannelOrder::First {
+        return Cow::Borrowed(weight);
+    }
+    let (kh, kw, c, rows) = (g.kernel.0, g.kernel.1, d.channels, d.rows(g));
+    let mut out = vec![T::zero(); weight.len()];
+    for (w, o) in weight.chunks_exact(rows).zip(out.chunks_exact_mut(rows)) {
+        for (i, &v) in w.iter().enumerate() {
+            let (channel, tap) = (i / (kh * kw), i % (kh * kw));
+            o[tap * c + channel] = v;
+        }
+    }
+    Cow::Owned(out)
+}
+
+/// The adjoint of [`patch_weights`]: a gradient in the patches' order back to the weights'.
+fn weight_order<T: WithDType>(dw: Vec<T>, g: &ConvGeometry, d: &Dims) -> Vec<T> {
+    if d.input_order == ChannelOrder::First {
+        return dw;
+    }
+    let (kh, kw, c, rows) = (g.kernel.0, g.kernel.1, d.channels, d.rows(g));
+    let mut out = vec![T::zero(); dw.len()];
+    for (o, w) in out.chunks_exact_mut(rows).zip(dw.chunks_exact(rows)) {
+        for (i, v) in o.iter_mut().enumerate() {
+            let (channel, tap) = (i / (kh * kw), i % (kh * kw));
+            *v = w[tap * c + channel];
+        }
+    }
+    out
+}
+
+/// `out += bias`, then the ReLU if asked for, over one image's output in `order`.
+fn add_bias<T: WithDType>(out: &mut [T], bias: &[T], relu: bool, order: ChannelOrder) {
+    let finish = |v: T| if relu && v < T::zero() { T::zero() } else { v };
+    match order {
+        ChannelOrder::First => {
+            let plane = out.len() / bias.len().max(1);
+            for (channel, &b) in out.chunks_exact_mut(plane.max(1)).zip(bias) {
+                channel.iter_mut().for_each(|v| *v = finish(*v + b));
+            }
+        }
+        ChannelOrder::Last => {
+            for pixel in out.chunks_exact_mut(bias.len().max(1)) {
+                pixel.iter_mut().zip(bias).for_each(|(v, &b)| *v = finish(*v + b));
+            }
+        }
+    }
+}
+
 /// Images (or groups of them) per rayon task: one task per thread, so that each allocates its
 /// scratch buffers once.
 pub(crate) fn per_thread(images: usize) -> usize {
     images.div_ceil(rayon::current_num_threads()).max(1)
 }
 
-/// `out[i] = weight x im2col(x[i]) + bias` for every image (as `out^T = cols^T x weight^T`),
-/// then the ReLU if asked for.
+/// `out[i] = patches(x[i]) x W^T + bias` for every image, then the ReLU if asked for; the
+/// product's order chosen so that it writes `out` in its own order.
 pub(crate) fn forward_im2col<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
@@ -186,7 +339,7 @@ pub(crate) fn forward_im2col<T: WithDType + nalgebra::RealField>(
     d: &Dims,
 ) -> Vec<T> {
     let (rows, plane, o) = (d.rows(g), d.plane(), d.out_channels);
-    let w_t = view(weight, rows, o);
+    let wk = patch_weights(weight, g, d);
     let mut out = vec![T::zero(); x.len() / d.image() * o * plane];
     out.par_chunks_mut(o * plane)
         .zip(x.par_chunks(d.image()))
@@ -194,16 +347,26 @@ pub(crate) fn forward_im2col<T: WithDType + nalgebra::RealField>(
         .for_each_init(
             || vec![T::zero(); rows * plane],
             |cols, (out, image)| {
-                im2col(image, cols, g, d);
-                view_mut(out, plane, o).gemm(T::one(), &view(cols, plane, rows), &w_t, T::zero());
-                for (channel, &b) in out.chunks_exact_mut(plane).zip(bias) {
-                    for v in channel {
-                        *v += b;
-                        if relu && *v < T::zero() {
-                            *v = T::zero();
-                        }
-                    }
+                patches(image, cols, g, d);
+                match d.output_order {
+                    ChannelOrder::First => gemm(
+                        out,
+                        (plane, o),
+                        T::one(),
+                        &pixel_matrix(cols, d.input_order, plane, rows, false),
+                        &strided(&wk, rows, o, (1, rows)),
+                        T::zero(),
+                    ),
+                    ChannelOrder::Last => gemm(
+                        out,
+                        (o, plane),
+                        T::one(),
+                        &strided(&wk, o, rows, (rows, 1)),
+                        &pixel_matrix(cols, d.input_order, plane, rows, true),
+                        T::zero(),
+                    ),
                 }
+                add_bias(out, bias, relu, d.output_order);
             },
         );
     out
@@ -217,20 +380,54 @@ pub(crate) struct Gradients<T> {
     pub(crate) bias: Vec<T>,
 }
 
-/// Per-thread sums and scratch buffers of [`backward`].
+/// Per-thread sums and scratch buffers of [`backward_im2col`].
 struct BackwardScratch<T> {
-    dw_t: Vec<T>,
+    /// The weights' gradient in the patches' order, `[o][c*kh*kw]`.
+    dw: Vec<T>,
     db: Vec<T>,
     cols: Vec<T>,
     dcols: Vec<T>,
     grad: Vec<T>,
-    grad_t: Vec<T>,
+}
+
+/// The ReLU's mask on one image's output gradient (`relu_out`: the output) into `masked`, and
+/// the bias sums added into `db`.
+pub(crate) fn masked_gradient<T: WithDType>(
+    grad: &[T],
+    relu_out: Option<&[T]>,
+    masked: &mut [T],
+    db: &mut [T],
+    order: ChannelOrder,
+) {
+    match relu_out {
+        Some(out) => {
+            for ((m, &g), &y) in masked.iter_mut().zip(grad).zip(out) {
+                *m = if y > T::zero() { g } else { T::zero() };
+            }
+        }
+        None => masked.copy_from_slice(grad),
+    }
+    let channels = db.len().max(1);
+    match order {
+        ChannelOrder::First => {
+            let plane = (masked.len() / channels).max(1);
+            for (b, channel) in db.iter_mut().zip(masked.chunks_exact(plane)) {
+                *b += lane_sum(channel);
+            }
+        }
+        ChannelOrder::Last => {
+            for pixel in masked.chunks_exact(channels) {
+                db.iter_mut().zip(pixel).for_each(|(b, &g)| *b += g);
+            }
+        }
+    }
 }
 
 /// The gradients given the output's, `grad` (and the output `relu_out` when a ReLU followed):
-/// per image, the ReLU's mask and the bias sums in one pass, `dW += dout x cols^T` and
-/// `dcols^T = dout^T x W`. Only the small `dout` of each image is transposed, not its columns.
-/// (candle's `sum((0, 2, 3))` for the bias and the mask as three tensor ops took 15% of a step.)
+/// per image, the ReLU's mask and the bias sums in one pass, `dW += dout^T x patches` and
+/// `dpatches = dout x W`, each product in the order that reads its operands through strides
+/// and writes its result as stored. (candle's `sum((0, 2, 3))` for the bias and the mask as three
+/// tensor ops took 15% of a step.)
 pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
     x: &[T],
     weight: &[T],
@@ -242,53 +439,43 @@ pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
 ) -> Gradients<T> {
     let (rows, plane, o) = (d.rows(g), d.plane(), d.out_channels);
     let images = x.len() / d.image();
-    // The weight transposed (`[rows, o]` row-major), read as the column-major `o x rows` W.
-    let mut weight_t = vec![T::zero(); weight.len()];
-    transpose(weight, o, rows, &mut weight_t);
-    let w = view(&weight_t, o, rows);
+    let wk = patch_weights(weight, g, d);
     let zeros = |n| vec![T::zero(); n];
     let scratch = || BackwardScratch {
-        dw_t: zeros(o * rows),
+        dw: zeros(o * rows),
         db: zeros(o),
         cols: zeros(rows * plane),
         dcols: if need_dx { zeros(rows * plane) } else { Vec::new() },
         grad: zeros(o * plane),
-        grad_t: zeros(o * plane),
     };
-    // dW accumulates column-major (`[rows, o]` row-major), transposed once at the end.
     let step = |mut s: BackwardScratch<T>, (i, dx): (usize, Option<&mut [T]>)| {
-        let out_grad = &grad[i * o * plane..(i + 1) * o * plane];
-        match relu_out {
-            Some(out) => {
-                let out = &out[i * o * plane..(i + 1) * o * plane];
-                for ((m, &g), &y) in s.grad.iter_mut().zip(out_grad).zip(out) {
-                    *m = if y > T::zero() { g } else { T::zero() };
-                }
-            }
-            None => s.grad.copy_from_slice(out_grad),
-        }
-        for (b, channel) in s.db.iter_mut().zip(s.grad.chunks_exact(plane)) {
-            *b += lane_sum(channel);
-        }
-        im2col(&x[i * d.image()..(i + 1) * d.image()], &mut s.cols, g, d);
-        transpose(&s.grad, o, plane, &mut s.grad_t);
-        view_mut(&mut s.dw_t, o, rows).gemm(
-            T::one(),
-            &view(&s.grad_t, o, plane),
-            &view(&s.cols, plane, rows),
-            T::one(),
-        );
+        let outputs = i * o * plane..(i + 1) * o * plane;
+        let relu_out = relu_out.map(|y| &y[outputs.clone()]);
+        masked_gradient(&grad[outputs], relu_out, &mut s.grad, &mut s.db, d.output_order);
+        patches(&x[i * d.image()..(i + 1) * d.image()], &mut s.cols, g, d);
+        let dout = pixel_matrix(&s.grad, d.output_order, plane, o, false);
+        gemm(&mut s.dw, (rows, o), T::one(), &pixel_matrix(&s.cols, d.input_order, plane, rows, true), &dout, T::one());
         if let Some(dx) = dx {
-            view_mut(&mut s.dcols, plane, rows).gemm(T::one(), &view(&s.grad, plane, o), &w, T::zero());
-            col2im(&s.dcols, dx, g, d);
+            match d.input_order {
+                ChannelOrder::First => {
+                    gemm(&mut s.dcols, (plane, rows), T::one(), &dout, &strided(&wk, o, rows, (rows, 1)), T::zero())
+                }
+                ChannelOrder::Last => gemm(
+                    &mut s.dcols,
+                    (rows, plane),
+                    T::one(),
+                    &strided(&wk, rows, o, (1, rows)),
+                    &pixel_matrix(&s.grad, d.output_order, plane, o, true),
+                    T::zero(),
+                ),
+            }
+            add_patches(&s.dcols, dx, g, d);
         }
         s
     };
     let dx_len = need_dx.then_some((x.len(), d.image()));
-    let (dx, (dw_t, db)) = parallel_backward(images, dx_len, scratch, step, |s| (s.dw_t, s.db));
-    let mut dw = zeros(dw_t.len());
-    transpose(&dw_t, rows, o, &mut dw);
-    Gradients { x: dx, weight: dw, bias: db }
+    let (dx, (dw, db)) = parallel_backward(images, dx_len, scratch, step, |s| (s.dw, s.db));
+    Gradients { x: dx, weight: weight_order(dw, g, d), bias: db }
 }
 
 /// The weight- and bias-gradient sums of a backward.
@@ -377,6 +564,8 @@ fn backward<T: WithDType + nalgebra::RealField>(
 struct Conv2dOp {
     geometry: ConvGeometry,
     relu: bool,
+    /// The orders of the input and of the output.
+    orders: (ChannelOrder, ChannelOrder),
     /// Whether a backward will follow, so that the forward keeps what it can give it.
     keep: bool,
     /// The Winograd form's transformed inputs, from the forward to the backward: transforming
@@ -386,7 +575,10 @@ struct Conv2dOp {
 
 impl Conv2dOp {
     fn dims(&self, x: &Shape, weight: &Shape) -> Result<Dims> {
-        let (_, channels, h, w) = x.dims4()?;
+        let (channels, h, w) = match self.orders.0 {
+            ChannelOrder::First => x.dims4().map(|(_, c, h, w)| (c, h, w))?,
+            ChannelOrder::Last => x.dims4().map(|(_, h, w, c)| (c, h, w))?,
+        };
         let (out_channels, rows) = weight.dims2()?;
         let g = self.geometry;
         if rows != channels * g.kernel.0 * g.kernel.1 {
@@ -395,7 +587,8 @@ impl Conv2dOp {
         let Some(output) = g.output((h, w)) else {
             candle_core::bail!("a {:?} kernel does not fit a {h}x{w} input", g.kernel)
         };
-        Ok(Dims { channels, input: (h, w), output, out_channels })
+        let (input_order, output_order) = self.orders;
+        Ok(Dims { channels, input: (h, w), output, out_channels, input_order, output_order })
     }
 }
 
@@ -415,7 +608,10 @@ impl CustomOp3 for Conv2dOp {
     ) -> Result<(CpuStorage, Shape)> {
         let d = self.dims(l1.shape(), l2.shape())?;
         let n = l1.shape().dims()[0];
-        let shape = Shape::from((n, d.out_channels, d.output.0, d.output.1));
+        let shape = match d.output_order {
+            ChannelOrder::First => Shape::from((n, d.out_channels, d.output.0, d.output.1)),
+            ChannelOrder::Last => Shape::from((n, d.output.0, d.output.1, d.out_channels)),
+        };
         let (g, relu, keep) = (&self.geometry, self.relu, self.keep);
         fn stored<T: WithDType>((out, kept): (Vec<T>, Option<Vec<T>>)) -> (CpuStorage, Option<CpuStorage>) {
             (T::to_cpu_storage_owned(out), kept.map(T::to_cpu_storage_owned))
@@ -524,6 +720,12 @@ impl Conv {
 
     /// `[n, in, h, w]` → `[n, out, oh, ow]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_ordered(x, (ChannelOrder::First, ChannelOrder::First))
+    }
+
+    /// [`Conv::forward`] with the input read and the output written in `orders` (`[n, h, w, in]`
+    /// and `[n, oh, ow, out]` channels-last).
+    pub fn forward_ordered(&self, x: &Tensor, orders: (ChannelOrder, ChannelOrder)) -> Result<Tensor> {
         let g = self.geometry;
         if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
             let (o, c, kh, kw) = self.weight.dims4()?;
@@ -533,16 +735,115 @@ impl Conv {
                 None => Tensor::zeros(o, x.dtype(), x.device())?,
             };
             let keep = x.track_op() || weight.track_op() || bias.track_op();
-            let op = Conv2dOp { geometry: g, relu: self.relu, keep, kept: Mutex::new(None) };
+            let op = Conv2dOp { geometry: g, relu: self.relu, orders, keep, kept: Mutex::new(None) };
             return x.contiguous()?.apply_op3(&weight, &bias, op);
         }
         if g.kernel.0 != g.kernel.1 || g.stride.0 != g.stride.1 || g.padding.0 != g.padding.1 {
             candle_core::bail!("off the CPU only square convolutions are supported, got {g:?}")
         }
+        let x = match orders.0 {
+            ChannelOrder::First => x.clone(),
+            ChannelOrder::Last => x.permute((0, 3, 1, 2))?.contiguous()?,
+        };
         let mut out = x.conv2d(&self.weight, g.padding.0, g.stride.0, 1, 1)?;
         if let Some(b) = &self.bias {
             out = out.broadcast_add(&b.reshape((1, (), 1, 1))?)?;
         }
-        if self.relu { out.relu() } else { Ok(out) }
+        if self.relu {
+            out = out.relu()?;
+        }
+        match orders.1 {
+            ChannelOrder::First => Ok(out),
+            ChannelOrder::Last => out.permute((0, 2, 3, 1))?.contiguous(),
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A deterministic pseudo-random sequence in [-1, 1].
+    pub(crate) fn values(n: usize, seed: u64) -> Vec<f64> {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (state >> 11) as f64 / (1u64 << 52) as f64 * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    pub(crate) fn assert_close(a: &[f64], b: &[f64], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}: lengths");
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= 1e-10 * (1.0 + y.abs()), "{what}[{i}]: {x} against the reference's {y}");
+        }
+    }
+
+    /// `n` images of `channels` channels and `size` pixels, from the other order into `order`.
+    pub(crate) fn reordered(
+        values: &[f64],
+        n: usize,
+        channels: usize,
+        (h, w): (usize, usize),
+        order: ChannelOrder,
+    ) -> Vec<f64> {
+        let mut out = vec![0.0; values.len()];
+        for i in 0..n {
+            for c in 0..channels {
+                for p in 0..h * w {
+                    let (first, last) = ((i * channels + c) * h * w + p, (i * h * w + p) * channels + c);
+                    match order {
+                        ChannelOrder::First => out[first] = values[last],
+                        ChannelOrder::Last => out[last] = values[first],
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_pair_of_channel_orders_gives_the_channels_first_values_and_gradients() {
+        use ChannelOrder::{First, Last};
+        // Square and non-square kernels, strides 1 and 2, paddings 0-2, a 1x1 and a 1xk (the scan
+        // encoder's) kernel.
+        let cases = [
+            (ConvGeometry::square(4, 2, 1), 3, 2, 5, (9, 10)),
+            (ConvGeometry::square(3, 1, 1), 2, 4, 3, (6, 7)),
+            (ConvGeometry::square(1, 1, 0), 2, 6, 3, (4, 5)),
+            (ConvGeometry { kernel: (1, 3), stride: (1, 2), padding: (0, 0) }, 2, 3, 4, (1, 11)),
+            (ConvGeometry { kernel: (3, 2), stride: (2, 1), padding: (2, 1) }, 3, 2, 2, (5, 4)),
+        ];
+        for (g, n, c, o, (h, w)) in cases {
+            let output = g.output((h, w)).expect("fits");
+            let (kh, kw) = g.kernel;
+            let reference =
+                Dims { channels: c, input: (h, w), output, out_channels: o, input_order: First, output_order: First };
+            let x = values(n * c * h * w, 1);
+            let weight = values(o * c * kh * kw, 2);
+            let bias = values(o, 3);
+            let y = forward_im2col(&x, &weight, &bias, true, &g, &reference);
+            let grad = values(y.len(), 4);
+            let theirs = backward_im2col(&x, &weight, &grad, Some(&y), true, &g, &reference);
+            for (input_order, output_order) in [(First, Last), (Last, Last), (Last, First), (First, First)] {
+                let d = Dims { input_order, output_order, ..reference };
+                let what = format!("{g:?}, {input_order:?} -> {output_order:?}");
+                let input = |v: &[f64]| if input_order == Last { reordered(v, n, c, (h, w), Last) } else { v.to_vec() };
+                let output_of =
+                    |v: &[f64]| if output_order == Last { reordered(v, n, o, output, Last) } else { v.to_vec() };
+                let back = |v: &[f64], channels: usize, size: (usize, usize), order: ChannelOrder| {
+                    if order == Last { reordered(v, n, channels, size, First) } else { v.to_vec() }
+                };
+                let ours = forward_im2col(&input(&x), &weight, &bias, true, &g, &d);
+                assert_close(&back(&ours, o, output, output_order), &y, &format!("{what}: forward"));
+                let grads = backward_im2col(&input(&x), &weight, &output_of(&grad), Some(&ours), true, &g, &d);
+                let dx = back(grads.x.as_ref().expect("dx"), c, (h, w), input_order);
+                assert_close(&dx, theirs.x.as_ref().expect("dx"), &format!("{what}: dx"));
+                assert_close(&grads.weight, &theirs.weight, &format!("{what}: dW"));
+                assert_close(&grads.bias, &theirs.bias, &format!("{what}: db"));
+            }
+        }
     }
 }

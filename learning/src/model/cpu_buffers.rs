@@ -2,15 +2,51 @@
 //! contiguous slice, and row-major buffers multiplied as nalgebra matrices.
 
 use candle_core::{Layout, Result, Storage, Tensor, WithDType};
-use nalgebra::{DMatrixView, DMatrixViewMut};
+use nalgebra::{DMatrixView, DMatrixViewMut, Dyn, Matrix};
 
-// The products use nalgebra's column-major views with their standard strides: a row-major
-// `[r, c]` buffer is read as its transpose, a column-major `c x r` matrix. (Its small-matrix
-// path mishandles custom strides.)
+// The products use nalgebra's column-major views: a row-major `[r, c]` buffer is read as its
+// transpose, a column-major `c x r` matrix. Operands may be read through any strides
+// ([`strided`]: matrixmultiply packs them either way); results are written with the standard
+// ones.
 
 /// A row-major `[cols, rows]` buffer as the column-major `rows x cols` matrix.
 pub(crate) fn view<T: nalgebra::Scalar>(data: &[T], rows: usize, cols: usize) -> DMatrixView<'_, T> {
     DMatrixView::from_slice(data, rows, cols)
+}
+
+/// `data` as the `rows x cols` matrix whose entry `(i, j)` is `data[i * steps.0 + j * steps.1]`.
+pub(crate) fn strided<T: nalgebra::Scalar>(
+    data: &[T],
+    rows: usize,
+    cols: usize,
+    steps: (usize, usize),
+) -> DMatrixView<'_, T, Dyn, Dyn> {
+    DMatrixView::from_slice_with_strides_generic(data, Dyn(rows), Dyn(cols), Dyn(steps.0), Dyn(steps.1))
+}
+
+/// `out = alpha a b + beta out`, `out` a row-major `[cols, rows]` buffer read as [`view`] does.
+/// nalgebra 0.35 multiplies matrices with a side of 5 or fewer column by column, and there
+/// reads a column of `a` with a row stride other than 1 past its end (`axcpy_uninit` takes the
+/// underlying slice's length for the column's): such an `a` is copied to standard strides first.
+pub(crate) fn gemm<T, SA, SB>(
+    out: &mut [T],
+    (rows, cols): (usize, usize),
+    alpha: T,
+    a: &Matrix<T, Dyn, Dyn, SA>,
+    b: &Matrix<T, Dyn, Dyn, SB>,
+    beta: T,
+) where
+    T: nalgebra::RealField + Copy,
+    SA: nalgebra::Storage<T, Dyn, Dyn>,
+    SB: nalgebra::Storage<T, Dyn, Dyn>,
+{
+    const NALGEBRA_SMALL_DIM: usize = 5;
+    let mut out = view_mut(out, rows, cols);
+    if rows.min(cols).min(a.ncols()) <= NALGEBRA_SMALL_DIM && a.strides().0 != 1 {
+        out.gemm(alpha, &a.clone_owned(), b, beta);
+    } else {
+        out.gemm(alpha, a, b, beta);
+    }
 }
 
 /// [`view`], writable.

@@ -4,8 +4,9 @@
 use candle_core::{D, DType, Result, Tensor};
 use candle_nn::{Linear, Module as _, VarBuilder, linear};
 
-use super::conv::{Conv, ConvGeometry};
+use super::conv::{ChannelOrder, Conv, ConvGeometry};
 use super::resnet18::{RESNET18_CHANNELS, ResNet18};
+use super::winograd_conv::light_trunk_order;
 
 /// Which conv trunk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -80,17 +81,23 @@ impl ImageEncoder {
     /// Features `[batch, features]` of images `[batch, channels, height, width]` (values in
     /// [0, 1]); `train` selects batch statistics in the ResNet's batch norms.
     pub fn forward(&self, images: &Tensor, train: bool) -> Result<Tensor> {
-        let maps = match &self.trunk {
+        let points = match &self.trunk {
             Trunk::Light(convs) => {
+                // A training batch runs channels-last from the first layer's output on, for the
+                // Winograd form of the next two layers (`winograd_conv.rs`); a rollout's image
+                // channels-first, whose patches the products read fastest. The keypoints' 1x1
+                // conv turns back.
+                let order = light_trunk_order(images.dim(0)?);
                 let mut x = images.clone();
-                for conv in convs {
-                    x = conv.forward(&x)?;
+                for (i, conv) in convs.iter().enumerate() {
+                    let input = if i == 0 { ChannelOrder::First } else { order };
+                    x = conv.forward_ordered(&x, (input, order))?;
                 }
-                x
+                self.keypoints.forward_ordered(&x, (order, ChannelOrder::First))?
             }
-            Trunk::Resnet18(resnet) => resnet.forward(images, train)?,
+            Trunk::Resnet18(resnet) => self.keypoints.forward(&resnet.forward(images, train)?)?,
         };
-        let points = spatial_softmax(&self.keypoints.forward(&maps)?)?;
+        let points = spatial_softmax(&points)?;
         self.out.forward(&points)
     }
 }

@@ -22,7 +22,7 @@ mod tiered_rnn;
 mod winograd_conv;
 
 pub use action_distribution::{ActionDistribution, BINARY_ENTRIES, BinaryActions, DEFAULT_BINARY_CUTOFF, truncated};
-pub use conv::{Conv, ConvGeometry};
+pub use conv::{ChannelOrder, Conv, ConvGeometry};
 pub(crate) use cpu_buffers::with_slices;
 pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorNetworkConfig, DetectorSignals};
 pub use detector_state::{DetectorStateConfig, StateImage, detector_states};
