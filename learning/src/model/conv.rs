@@ -7,7 +7,7 @@
 //! layer at batch 8 x 10, and allocating, zeroing and summing such buffers (candle's backprop
 //! adds every gradient into a fresh zero tensor) spent more time in page faults than in
 //! arithmetic. Here each image's patches live in a per-thread buffer of about a megabyte, and the
-//! products are nalgebra's strided gemm (matrixmultiply): forward `out = patches x W^T`, backward
+//! products are faer's (`cpu_buffers::product`): forward `out = patches x W^T`, backward
 //! `dW += dout^T x patches` and `dx = scatter(dout x W)`. Every size works.
 //!
 //! Activations are either channels-first (`[n, c, h, w]`, PyTorch's and candle's) or
@@ -23,10 +23,10 @@ use std::sync::Mutex;
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
-use nalgebra::{DMatrixView, Dyn};
+use faer::{MatMut, MatRef};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{contiguous, gemm, lane_sum, strided, with_slices};
+use super::cpu_buffers::{ConvFloat, contiguous, lane_sum, matrix, matrix_mut, product, with_slices};
 use super::winograd_conv;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
@@ -91,22 +91,19 @@ impl Dims {
 }
 
 /// One image's `pixels x features` matrix (features: its channels, or its patches' values) as
-/// stored in `order` (channels-first: `[features][pixels]`), or the transpose of it.
-fn pixel_matrix<T: nalgebra::Scalar>(
-    data: &[T],
-    order: ChannelOrder,
-    pixels: usize,
-    features: usize,
-    transposed: bool,
-) -> DMatrixView<'_, T, Dyn, Dyn> {
-    let steps = match order {
-        ChannelOrder::First => (1, pixels),
-        ChannelOrder::Last => (features, 1),
-    };
-    if transposed {
-        strided(data, features, pixels, (steps.1, steps.0))
-    } else {
-        strided(data, pixels, features, steps)
+/// stored in `order` (channels-first: `[features][pixels]`).
+fn pixel_matrix<T>(data: &[T], order: ChannelOrder, pixels: usize, features: usize) -> MatRef<'_, T> {
+    match order {
+        ChannelOrder::First => matrix(data, features, pixels).transpose(),
+        ChannelOrder::Last => matrix(data, pixels, features),
+    }
+}
+
+/// [`pixel_matrix`], writable.
+fn pixel_matrix_mut<T>(data: &mut [T], order: ChannelOrder, pixels: usize, features: usize) -> MatMut<'_, T> {
+    match order {
+        ChannelOrder::First => matrix_mut(data, features, pixels).transpose_mut(),
+        ChannelOrder::Last => matrix_mut(data, pixels, features),
     }
 }
 
@@ -328,9 +325,8 @@ pub(crate) fn per_thread(images: usize) -> usize {
     images.div_ceil(rayon::current_num_threads()).max(1)
 }
 
-/// `out[i] = patches(x[i]) x W^T + bias` for every image, then the ReLU if asked for; the
-/// product's order chosen so that it writes `out` in its own order.
-pub(crate) fn forward_im2col<T: WithDType + nalgebra::RealField>(
+/// `out[i] = patches(x[i]) x W^T + bias` for every image, then the ReLU if asked for.
+pub(crate) fn forward_im2col<T: ConvFloat>(
     x: &[T],
     weight: &[T],
     bias: &[T],
@@ -348,24 +344,13 @@ pub(crate) fn forward_im2col<T: WithDType + nalgebra::RealField>(
             || vec![T::zero(); rows * plane],
             |cols, (out, image)| {
                 patches(image, cols, g, d);
-                match d.output_order {
-                    ChannelOrder::First => gemm(
-                        out,
-                        (plane, o),
-                        T::one(),
-                        &pixel_matrix(cols, d.input_order, plane, rows, false),
-                        &strided(&wk, rows, o, (1, rows)),
-                        T::zero(),
-                    ),
-                    ChannelOrder::Last => gemm(
-                        out,
-                        (o, plane),
-                        T::one(),
-                        &strided(&wk, o, rows, (rows, 1)),
-                        &pixel_matrix(cols, d.input_order, plane, rows, true),
-                        T::zero(),
-                    ),
-                }
+                let out_matrix = pixel_matrix_mut(out, d.output_order, plane, o);
+                product(
+                    out_matrix,
+                    false,
+                    pixel_matrix(cols, d.input_order, plane, rows),
+                    matrix(&wk, o, rows).transpose(),
+                );
                 add_bias(out, bias, relu, d.output_order);
             },
         );
@@ -425,10 +410,9 @@ pub(crate) fn masked_gradient<T: WithDType>(
 
 /// The gradients given the output's, `grad` (and the output `relu_out` when a ReLU followed):
 /// per image, the ReLU's mask and the bias sums in one pass, `dW += dout^T x patches` and
-/// `dpatches = dout x W`, each product in the order that reads its operands through strides
-/// and writes its result as stored. (candle's `sum((0, 2, 3))` for the bias and the mask as three
-/// tensor ops took 15% of a step.)
-pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
+/// `dpatches = dout x W`, every operand read as stored. (candle's `sum((0, 2, 3))` for the bias and
+/// the mask as three tensor ops took 15% of a step.)
+pub(crate) fn backward_im2col<T: ConvFloat>(
     x: &[T],
     weight: &[T],
     grad: &[T],
@@ -453,22 +437,12 @@ pub(crate) fn backward_im2col<T: WithDType + nalgebra::RealField>(
         let relu_out = relu_out.map(|y| &y[outputs.clone()]);
         masked_gradient(&grad[outputs], relu_out, &mut s.grad, &mut s.db, d.output_order);
         patches(&x[i * d.image()..(i + 1) * d.image()], &mut s.cols, g, d);
-        let dout = pixel_matrix(&s.grad, d.output_order, plane, o, false);
-        gemm(&mut s.dw, (rows, o), T::one(), &pixel_matrix(&s.cols, d.input_order, plane, rows, true), &dout, T::one());
+        let dout = pixel_matrix(&s.grad, d.output_order, plane, o);
+        let dw = matrix_mut(&mut s.dw, o, rows);
+        product(dw, true, dout.transpose(), pixel_matrix(&s.cols, d.input_order, plane, rows));
         if let Some(dx) = dx {
-            match d.input_order {
-                ChannelOrder::First => {
-                    gemm(&mut s.dcols, (plane, rows), T::one(), &dout, &strided(&wk, o, rows, (rows, 1)), T::zero())
-                }
-                ChannelOrder::Last => gemm(
-                    &mut s.dcols,
-                    (rows, plane),
-                    T::one(),
-                    &strided(&wk, rows, o, (1, rows)),
-                    &pixel_matrix(&s.grad, d.output_order, plane, o, true),
-                    T::zero(),
-                ),
-            }
+            let dcols = pixel_matrix_mut(&mut s.dcols, d.input_order, plane, rows);
+            product(dcols, false, dout, matrix(&wk, o, rows));
             add_patches(&s.dcols, dx, g, d);
         }
         s
@@ -523,7 +497,7 @@ pub(crate) fn parallel_backward<T: WithDType, S: Send>(
 /// The forward pass in the faster form: Winograd's for the light trunk's 4x4 stride-2 kernels
 /// over enough channels and images, im2col + gemm for every other.
 /// With `keep`, the Winograd form also returns its transformed inputs for the backward.
-fn forward<T: WithDType + nalgebra::RealField>(
+fn forward<T: ConvFloat>(
     x: &[T],
     weight: &[T],
     bias: &[T],
@@ -541,7 +515,7 @@ fn forward<T: WithDType + nalgebra::RealField>(
 
 /// The backward pass in the same form as [`forward`]'s.
 #[allow(clippy::too_many_arguments)] // the im2col backward's, and what the forward kept
-fn backward<T: WithDType + nalgebra::RealField>(
+fn backward<T: ConvFloat>(
     x: &[T],
     weight: &[T],
     grad: &[T],
@@ -659,7 +633,7 @@ impl CustomOp3 for Conv2dOp {
 
 /// The gradients of `x` (when `need_dx`), `weight` and `bias`, on the CPU.
 #[allow(clippy::too_many_arguments)] // the backward's, as tensors
-fn gradients<T: WithDType + nalgebra::RealField>(
+fn gradients<T: ConvFloat>(
     x: &Tensor,
     weight: &Tensor,
     grad: &Tensor,

@@ -1,57 +1,48 @@
 //! The custom CPU ops' plumbing (the convolution, the LSTM recurrence): a candle tensor read as a
-//! contiguous slice, and row-major buffers multiplied as nalgebra matrices.
+//! contiguous slice, and row-major buffers multiplied as faer (the convolution) and nalgebra (the
+//! LSTM) matrices.
 
 use candle_core::{Layout, Result, Storage, Tensor, WithDType};
-use nalgebra::{DMatrixView, DMatrixViewMut, Dyn, Matrix};
+use faer::{Accum, MatMut, MatRef, Par};
+use nalgebra::{DMatrixView, DMatrixViewMut};
 
-// The products use nalgebra's column-major views: a row-major `[r, c]` buffer is read as its
-// transpose, a column-major `c x r` matrix. Operands may be read through any strides
-// ([`strided`]: matrixmultiply packs them either way); results are written with the standard
-// ones.
+// The LSTM's products use nalgebra's column-major views: a row-major `[r, c]` buffer is read as
+// its transpose, a column-major `c x r` matrix, with the standard strides. (nalgebra 0.35
+// multiplies matrices with a side of 5 or fewer column by column, and there reads a left operand
+// with a row stride other than 1 past its end.)
 
 /// A row-major `[cols, rows]` buffer as the column-major `rows x cols` matrix.
 pub(crate) fn view<T: nalgebra::Scalar>(data: &[T], rows: usize, cols: usize) -> DMatrixView<'_, T> {
     DMatrixView::from_slice(data, rows, cols)
 }
 
-/// `data` as the `rows x cols` matrix whose entry `(i, j)` is `data[i * steps.0 + j * steps.1]`.
-pub(crate) fn strided<T: nalgebra::Scalar>(
-    data: &[T],
-    rows: usize,
-    cols: usize,
-    steps: (usize, usize),
-) -> DMatrixView<'_, T, Dyn, Dyn> {
-    DMatrixView::from_slice_with_strides_generic(data, Dyn(rows), Dyn(cols), Dyn(steps.0), Dyn(steps.1))
-}
-
-/// `out = alpha a b + beta out`, `out` a row-major `[cols, rows]` buffer read as [`view`] does.
-/// nalgebra 0.35 multiplies matrices with a side of 5 or fewer column by column, and there
-/// reads a column of `a` with a row stride other than 1 past its end (`axcpy_uninit` takes the
-/// underlying slice's length for the column's): such an `a` is copied to standard strides first.
-pub(crate) fn gemm<T, SA, SB>(
-    out: &mut [T],
-    (rows, cols): (usize, usize),
-    alpha: T,
-    a: &Matrix<T, Dyn, Dyn, SA>,
-    b: &Matrix<T, Dyn, Dyn, SB>,
-    beta: T,
-) where
-    T: nalgebra::RealField + Copy,
-    SA: nalgebra::Storage<T, Dyn, Dyn>,
-    SB: nalgebra::Storage<T, Dyn, Dyn>,
-{
-    const NALGEBRA_SMALL_DIM: usize = 5;
-    let mut out = view_mut(out, rows, cols);
-    if rows.min(cols).min(a.ncols()) <= NALGEBRA_SMALL_DIM && a.strides().0 != 1 {
-        out.gemm(alpha, &a.clone_owned(), b, beta);
-    } else {
-        out.gemm(alpha, a, b, beta);
-    }
-}
-
 /// [`view`], writable.
 pub(crate) fn view_mut<T: nalgebra::Scalar>(data: &mut [T], rows: usize, cols: usize) -> DMatrixViewMut<'_, T> {
     DMatrixViewMut::from_slice(data, rows, cols)
+}
+
+/// The convolution's element types: candle's, with faer's arithmetic.
+pub(crate) trait ConvFloat: WithDType + faer::traits::ComplexField {}
+impl<T: WithDType + faer::traits::ComplexField> ConvFloat for T {}
+
+/// A row-major `[rows, cols]` buffer as a `rows x cols` matrix (its `.transpose()` reads it as the
+/// transpose, with no copy).
+pub(crate) fn matrix<T>(data: &[T], rows: usize, cols: usize) -> MatRef<'_, T> {
+    MatRef::from_row_major_slice(data, rows, cols)
+}
+
+/// [`matrix`], writable.
+pub(crate) fn matrix_mut<T>(data: &mut [T], rows: usize, cols: usize) -> MatMut<'_, T> {
+    MatMut::from_row_major_slice_mut(data, rows, cols)
+}
+
+/// `out = a b`, or `out += a b` when `accumulate`: faer's product, on one thread (its callers run
+/// one per rayon task). Why faer: it reads operands of any strides at full speed, where
+/// matrixmultiply (nalgebra's) packs an operand contiguous along the summed dimension one value
+/// at a time; on the Winograd form's products it measured 1.1-1.6x faster.
+pub(crate) fn product<T: ConvFloat>(out: MatMut<'_, T>, accumulate: bool, a: MatRef<'_, T>, b: MatRef<'_, T>) {
+    let accum = if accumulate { Accum::Add } else { Accum::Replace };
+    faer::linalg::matmul::matmul(out, accum, a, b, T::from_f64(1.0), Par::Seq);
 }
 
 /// A storage's values when contiguous (the ops make their inputs so).

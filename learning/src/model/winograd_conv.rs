@@ -23,7 +23,7 @@ use candle_core::WithDType;
 use rayon::prelude::*;
 
 use super::conv::{ChannelOrder, ConvGeometry, Dims, Gradients, masked_gradient, parallel_backward, per_thread};
-use super::cpu_buffers::{gemm, strided, view};
+use super::cpu_buffers::{ConvFloat, matrix, matrix_mut, product};
 
 /// Values per transformed tile (4 x 4).
 const XI: usize = 16;
@@ -59,8 +59,7 @@ pub(crate) fn applies(g: &ConvGeometry, d: &Dims, images: usize) -> bool {
 }
 
 // Layouts, all row-major with a tile's channels innermost: V and dV `[16][tiles][4c]`, M and dM
-// `[16][tiles][o]` (one matrix per `xi`, a row per tile), U `[16][4c][o]` and U^T `[16][o][4c]`
-// (the weights), dU `[16][4c][o]`. The polyphase channel `(p, q, c)` is `(2p + q) * c_in + c`, so
+// `[16][tiles][o]` (one matrix per `xi`, a row per tile), U and dU `[16][4c][o]` (the weights). The polyphase channel `(p, q, c)` is `(2p + q) * c_in + c`, so
 // that each phase of a tile is one contiguous vector of the input's channels. Tile `(ty, tx)` of
 // the group's `i`-th image is row `(i * tiles.0 + ty) * tiles.1 + tx`. A tile's transformed values
 // are indexed `xi = 4 * row + column`.
@@ -121,9 +120,9 @@ fn lanes3<T: Copy>(out: &mut [T], a: &[T], b: &[T], c: &[T], f: impl Fn(T, T, T)
     }
 }
 
-/// The weights `[o, c*16]` (PyTorch's `[o, c, 4, 4]`) → U `[16][4c][o]`, or U^T `[16][o][4c]`
-/// when `transposed`: `G g G^T` of each 2x2 polyphase weight, `G = [1 0; 1/2 1/2; 1/2 -1/2; 0 1]`.
-fn transformed_weights<T: WithDType>(weight: &[T], d: &Dims, transposed: bool) -> Vec<T> {
+/// The weights `[o, c*16]` (PyTorch's `[o, c, 4, 4]`) → U `[16][4c][o]`: `G g G^T` of each 2x2
+/// polyphase weight, `G = [1 0; 1/2 1/2; 1/2 -1/2; 0 1]`.
+fn transformed_weights<T: WithDType>(weight: &[T], d: &Dims) -> Vec<T> {
     let (o, c_in, cp) = (d.out_channels, d.channels, 4 * d.channels);
     let half = T::from_f64(0.5);
     let spread = |v: [T; 2]| [v[0], (v[0] + v[1]) * half, (v[0] - v[1]) * half, v[1]];
@@ -137,8 +136,7 @@ fn transformed_weights<T: WithDType>(weight: &[T], d: &Dims, transposed: bool) -
                 for (j, (&top, &bottom)) in rows[0].iter().zip(&rows[1]).enumerate() {
                     for (i, value) in spread([top, bottom]).into_iter().enumerate() {
                         let xi = 4 * i + j;
-                        let at = if transposed { (xi * o + oc) * cp + channel } else { (xi * cp + channel) * o + oc };
-                        u[at] = value;
+                        u[(xi * cp + channel) * o + oc] = value;
                     }
                 }
             }
@@ -288,7 +286,7 @@ fn outputs<T: WithDType>(m: &[T], out: &mut [T], bias: &[T], relu: bool, scratch
 /// `out[i] = conv(x[i]) + bias`, then the ReLU if asked for, for every channels-last image; with
 /// `keep`, also the transformed inputs V of every group, `[group][16][tiles][4c]`, for
 /// [`backward`] (which would otherwise transform the same inputs again).
-pub(crate) fn forward<T: WithDType + nalgebra::RealField>(
+pub(crate) fn forward<T: ConvFloat>(
     x: &[T],
     weight: &[T],
     bias: &[T],
@@ -300,21 +298,15 @@ pub(crate) fn forward<T: WithDType + nalgebra::RealField>(
     let images = x.len() / d.image();
     let t = Tiling::new(d, images);
     let (o, cp, rows) = (d.out_channels, t.phases, t.rows());
-    let u = transformed_weights(weight, d, false);
+    let u = transformed_weights(weight, d);
     let out_len = o * d.output.0 * d.output.1;
     let mut out = vec![T::zero(); images * out_len];
     let one_group = |v: &mut [T], m: &mut [T], s: &mut [T], out: &mut [T], inputs: &[T]| {
         transformed_inputs(inputs, v, s, &t, g, d);
         for xi in 0..XI {
-            // M_xi^T (o x tiles) = U_xi^T (o x 4c) V_xi^T (4c x tiles), as column-major views.
-            gemm(
-                &mut m[xi * rows * o..(xi + 1) * rows * o],
-                (o, rows),
-                T::one(),
-                &view(&u[xi * cp * o..(xi + 1) * cp * o], o, cp),
-                &view(&v[xi * rows * cp..(xi + 1) * rows * cp], cp, rows),
-                T::zero(),
-            );
+            let m = matrix_mut(&mut m[xi * rows * o..(xi + 1) * rows * o], rows, o);
+            let v = matrix(&v[xi * rows * cp..(xi + 1) * rows * cp], rows, cp);
+            product(m, false, v, matrix(&u[xi * cp * o..(xi + 1) * cp * o], cp, o));
         }
         outputs(m, out, bias, relu, s, &t, d);
     };
@@ -452,7 +444,7 @@ fn input_gradients<T: WithDType>(dv: &[T], dx: &mut [T], scratch: &mut [T], t: &
 /// The gradients given the output's, `grad` (and the output `relu_out` when a ReLU followed),
 /// with the transformed inputs the forward `kept`, or transforming them again.
 #[allow(clippy::too_many_arguments)] // the im2col backward's, and what the forward kept
-pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
+pub(crate) fn backward<T: ConvFloat>(
     x: &[T],
     weight: &[T],
     grad: &[T],
@@ -465,7 +457,7 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
     let images = x.len() / d.image();
     let t = Tiling::new(d, images);
     let (o, cp, rows) = (d.out_channels, t.phases, t.rows());
-    let u_t = transformed_weights(weight, d, true);
+    let u = transformed_weights(weight, d);
     // Kept by a forward that grouped the images the same way (the same number of threads).
     let kept = kept.filter(|kept| kept.len() == t.kept_len(images));
     let out_len = o * d.output.0 * d.output.1;
@@ -482,7 +474,8 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
     let step = |mut s: BackwardScratch<T>, (k, dx): (usize, Option<&mut [T]>)| {
         let group = k * t.group..(k * t.group + t.group).min(images);
         let outputs = group.start * out_len..group.end * out_len;
-        transformed_output_gradients(&grad[outputs.clone()], relu_out.map(|y| &y[outputs]), &mut s, &t, d);
+        let relu_out = relu_out.map(|y| &y[outputs.clone()]);
+        transformed_output_gradients(&grad[outputs], relu_out, &mut s, &t, d);
         let v = match kept {
             Some(kept) => &kept[k * t.transformed_len()..][..t.transformed_len()],
             None => {
@@ -492,26 +485,13 @@ pub(crate) fn backward<T: WithDType + nalgebra::RealField>(
             }
         };
         for xi in 0..XI {
-            // As column-major views: dU_xi^T (o x 4c) += dM_xi^T (o x tiles) V_xi (tiles x 4c),
-            // and dV_xi^T (4c x tiles) = U_xi (4c x o) dM_xi^T (o x tiles).
-            let dm = view(&s.dm[xi * rows * o..(xi + 1) * rows * o], o, rows);
-            gemm(
-                &mut s.du[xi * cp * o..(xi + 1) * cp * o],
-                (o, cp),
-                T::one(),
-                &dm,
-                &strided(&v[xi * rows * cp..(xi + 1) * rows * cp], rows, cp, (cp, 1)),
-                T::one(),
-            );
+            // dU_xi += V_xi^T dM_xi, dV_xi = dM_xi U_xi^T.
+            let dm = matrix(&s.dm[xi * rows * o..(xi + 1) * rows * o], rows, o);
+            let v = matrix(&v[xi * rows * cp..(xi + 1) * rows * cp], rows, cp);
+            product(matrix_mut(&mut s.du[xi * cp * o..(xi + 1) * cp * o], cp, o), true, v.transpose(), dm);
             if need_dx {
-                gemm(
-                    &mut s.dv[xi * rows * cp..(xi + 1) * rows * cp],
-                    (cp, rows),
-                    T::one(),
-                    &view(&u_t[xi * o * cp..(xi + 1) * o * cp], cp, o),
-                    &dm,
-                    T::zero(),
-                );
+                let dv = matrix_mut(&mut s.dv[xi * rows * cp..(xi + 1) * rows * cp], rows, cp);
+                product(dv, false, dm, matrix(&u[xi * cp * o..(xi + 1) * cp * o], cp, o).transpose());
             }
         }
         if let Some(dx) = dx {
