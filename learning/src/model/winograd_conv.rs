@@ -17,7 +17,7 @@
 //!
 //! Channels-last, every value of a transform is a whole vector of a pixel's channels, so the
 //! transforms are contiguous vector arithmetic (channels-first they were scalar code over short
-//! rows of tiles, half a step's time) and the products read their operands as stored.
+//! rows of tiles) and the products read their operands as stored.
 
 use candle_core::WithDType;
 use rayon::prelude::*;
@@ -29,8 +29,8 @@ use super::cpu_buffers::{ConvFloat, matrix, matrix_mut, product};
 const XI: usize = 16;
 /// Outputs per tile side.
 const TILE: usize = 3;
-/// Tiles per matrix product: enough rows for the products to run near their best speed (79
-/// GFLOP/s a core here); 64, 128 and 512 measured no faster.
+/// Tiles per matrix product: enough rows for the products to run near their best speed; 64, 128
+/// and 512 measured no faster (64 and 128 again with faer's products, session 30).
 const TILES_PER_GROUP: usize = 256;
 
 /// Fewest input channels: with fewer (the RGB images' 3, 12 polyphase channels) the products are
@@ -310,19 +310,19 @@ pub(crate) fn forward<T: ConvFloat>(
         }
         outputs(m, out, bias, relu, s, &t, d);
     };
-    let outputs = out.par_chunks_mut(t.group * out_len).zip(x.par_chunks(t.group * d.image()));
+    let groups = out.par_chunks_mut(t.group * out_len).zip(x.par_chunks(t.group * d.image()));
     let min_len = per_thread(images.div_ceil(t.group));
     let scratch_len = (XI + 1) * d.channels.max(o);
     let scratch = || (vec![T::zero(); XI * rows * o], vec![T::zero(); scratch_len]);
     if keep {
         let mut kept = vec![T::zero(); t.kept_len(images)];
-        outputs
+        groups
             .zip(kept.par_chunks_mut(t.transformed_len()))
             .with_min_len(min_len)
             .for_each_init(scratch, |(m, s), ((out, inputs), v)| one_group(v, m, s, out, inputs));
         (out, Some(kept))
     } else {
-        outputs.with_min_len(min_len).for_each_init(
+        groups.with_min_len(min_len).for_each_init(
             || (vec![T::zero(); t.transformed_len()], scratch()),
             |(v, (m, s)), (out, inputs)| one_group(v, m, s, out, inputs),
         );
