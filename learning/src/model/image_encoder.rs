@@ -81,7 +81,7 @@ impl ImageEncoder {
     /// Features `[batch, features]` of images `[batch, channels, height, width]` (values in
     /// [0, 1]); `train` selects batch statistics in the ResNet's batch norms.
     pub fn forward(&self, images: &Tensor, train: bool) -> Result<Tensor> {
-        let points = match &self.trunk {
+        let maps = match &self.trunk {
             Trunk::Light(convs) => {
                 // A training batch runs channels-last from the first layer's output on, for the
                 // Winograd form of the next two layers (`winograd_conv.rs`); a rollout's image
@@ -97,8 +97,7 @@ impl ImageEncoder {
             }
             Trunk::Resnet18(resnet) => self.keypoints.forward(&resnet.forward(images, train)?)?,
         };
-        let points = spatial_softmax(&points)?;
-        self.out.forward(&points)
+        self.out.forward(&spatial_softmax(&maps)?)
     }
 }
 
