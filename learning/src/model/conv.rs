@@ -268,19 +268,22 @@ fn add_patches<T: WithDType>(cols: &[T], image: &mut [T], g: &ConvGeometry, d: &
     }
 }
 
+/// Where entry `i` of a weight row in `(c, ki, kj)` order (PyTorch's) stands in `(ki, kj, c)`
+/// order (channels-last patches').
+fn tap_major(i: usize, g: &ConvGeometry, d: &Dims) -> usize {
+    let taps = g.kernel.0 * g.kernel.1;
+    (i % taps) * d.channels + i / taps
+}
+
 /// The weights `[o][c*kh*kw]` with each row in the patches' order: as they are for
 /// channels-first inputs, `(ki, kj, c)` for channels-last ones.
 fn patch_weights<'a, T: WithDType>(weight: &'a [T], g: &ConvGeometry, d: &Dims) -> Cow<'a, [T]> {
     if d.input_order == ChannelOrder::First {
         return Cow::Borrowed(weight);
     }
-    let (kh, kw, c, rows) = (g.kernel.0, g.kernel.1, d.channels, d.rows(g));
     let mut out = vec![T::zero(); weight.len()];
-    for (w, o) in weight.chunks_exact(rows).zip(out.chunks_exact_mut(rows)) {
-        for (i, &v) in w.iter().enumerate() {
-            let (channel, tap) = (i / (kh * kw), i % (kh * kw));
-            o[tap * c + channel] = v;
-        }
+    for (w, o) in weight.chunks_exact(d.rows(g)).zip(out.chunks_exact_mut(d.rows(g))) {
+        w.iter().enumerate().for_each(|(i, &v)| o[tap_major(i, g, d)] = v);
     }
     Cow::Owned(out)
 }
@@ -290,13 +293,9 @@ fn weight_order<T: WithDType>(dw: Vec<T>, g: &ConvGeometry, d: &Dims) -> Vec<T> 
     if d.input_order == ChannelOrder::First {
         return dw;
     }
-    let (kh, kw, c, rows) = (g.kernel.0, g.kernel.1, d.channels, d.rows(g));
     let mut out = vec![T::zero(); dw.len()];
-    for (o, w) in out.chunks_exact_mut(rows).zip(dw.chunks_exact(rows)) {
-        for (i, v) in o.iter_mut().enumerate() {
-            let (channel, tap) = (i / (kh * kw), i % (kh * kw));
-            *v = w[tap * c + channel];
-        }
+    for (o, w) in out.chunks_exact_mut(d.rows(g)).zip(dw.chunks_exact(d.rows(g))) {
+        o.iter_mut().enumerate().for_each(|(i, v)| *v = w[tap_major(i, g, d)]);
     }
     out
 }

@@ -90,6 +90,13 @@ impl Tiling {
         self.tiles.0 * self.tiles.1
     }
 
+    /// The tiles of the group's `image`-th image: each one's row in the products and its
+    /// `(ty, tx)`.
+    fn tiles_of(&self, image: usize) -> impl Iterator<Item = (usize, (usize, usize))> {
+        let (th, tw) = self.tiles;
+        (0..th * tw).map(move |k| (image * th * tw + k, (k / tw, k % tw)))
+    }
+
     /// Tiles of a group: the rows of its products.
     fn rows(&self) -> usize {
         self.group * self.per_image()
@@ -197,38 +204,35 @@ fn transformed_inputs<T: WithDType>(
     g: &ConvGeometry,
     d: &Dims,
 ) {
-    let (c, cp, rows, (th, tw)) = (d.channels, t.phases, t.rows(), t.tiles);
+    let (c, cp, rows) = (d.channels, t.phases, t.rows());
     let (zero, rest) = scratch.split_at_mut(c);
     zero.fill(T::zero());
     let rt = &mut rest[..XI * c];
     for (i, image) in images.chunks_exact(d.image()).enumerate() {
         let pixel = |p: Option<usize>| p.map_or(&*zero, |p| &image[p * c..(p + 1) * c]);
-        for ty in 0..th {
-            for tx in 0..tw {
-                let row = (i * th + ty) * tw + tx;
-                for phase in 0..4 {
-                    let pq = (phase / 2, phase % 2);
-                    // Along y: rt[4 r + v] = (B^T d)[r][v].
-                    for vv in 0..4 {
-                        let value = |u: usize| pixel(tap(d, g, (ty, tx), pq, (u, vv)));
-                        let (d0, d1, d2, d3) = (value(0), value(1), value(2), value(3));
-                        let mut out = rt.chunks_exact_mut(c).skip(vv).step_by(4);
-                        let mut next = || out.next().expect("four rows");
-                        lanes(next(), d0, d2, |a, b| a - b);
-                        lanes(next(), d1, d2, |a, b| a + b);
-                        lanes(next(), d2, d1, |a, b| a - b);
-                        lanes(next(), d3, d1, |a, b| a - b);
-                    }
-                    // Along x, into V.
-                    for r in 0..4 {
-                        let at = |j: usize| &rt[(4 * r + j) * c..(4 * r + j + 1) * c];
-                        let (e0, e1, e2, e3) = (at(0), at(1), at(2), at(3));
-                        let slot = |xi: usize| (xi * rows + row) * cp + phase * c;
-                        lanes(&mut v[slot(4 * r)..][..c], e0, e2, |a, b| a - b);
-                        lanes(&mut v[slot(4 * r + 1)..][..c], e1, e2, |a, b| a + b);
-                        lanes(&mut v[slot(4 * r + 2)..][..c], e2, e1, |a, b| a - b);
-                        lanes(&mut v[slot(4 * r + 3)..][..c], e3, e1, |a, b| a - b);
-                    }
+        for (row, (ty, tx)) in t.tiles_of(i) {
+            for phase in 0..4 {
+                let pq = (phase / 2, phase % 2);
+                // Along y: rt[4 r + v] = (B^T d)[r][v].
+                for vv in 0..4 {
+                    let value = |u: usize| pixel(tap(d, g, (ty, tx), pq, (u, vv)));
+                    let (d0, d1, d2, d3) = (value(0), value(1), value(2), value(3));
+                    let mut out = rt.chunks_exact_mut(c).skip(vv).step_by(4);
+                    let mut next = || out.next().expect("four rows");
+                    lanes(next(), d0, d2, |a, b| a - b);
+                    lanes(next(), d1, d2, |a, b| a + b);
+                    lanes(next(), d2, d1, |a, b| a - b);
+                    lanes(next(), d3, d1, |a, b| a - b);
+                }
+                // Along x, into V.
+                for r in 0..4 {
+                    let at = |j: usize| &rt[(4 * r + j) * c..(4 * r + j + 1) * c];
+                    let (e0, e1, e2, e3) = (at(0), at(1), at(2), at(3));
+                    let slot = |xi: usize| (xi * rows + row) * cp + phase * c;
+                    lanes(&mut v[slot(4 * r)..][..c], e0, e2, |a, b| a - b);
+                    lanes(&mut v[slot(4 * r + 1)..][..c], e1, e2, |a, b| a + b);
+                    lanes(&mut v[slot(4 * r + 2)..][..c], e2, e1, |a, b| a - b);
+                    lanes(&mut v[slot(4 * r + 3)..][..c], e3, e1, |a, b| a - b);
                 }
             }
         }
@@ -240,42 +244,39 @@ fn transformed_inputs<T: WithDType>(
 /// asked for. `scratch`: 4 vectors of output channels.
 #[allow(clippy::too_many_arguments)] // one group's buffers and the call's sizes
 fn outputs<T: WithDType>(m: &[T], out: &mut [T], bias: &[T], relu: bool, scratch: &mut [T], t: &Tiling, d: &Dims) {
-    let (o, rows, (th, tw), (oh, ow)) = (d.out_channels, t.rows(), t.tiles, d.output);
+    let (o, rows, (oh, ow)) = (d.out_channels, t.rows(), d.output);
     let s = &mut scratch[..4 * o];
     for (i, out) in out.chunks_exact_mut(o * oh * ow).enumerate() {
-        for ty in 0..th {
-            for tx in 0..tw {
-                let row = (i * th + ty) * tw + tx;
-                let m = |xi: usize| &m[(xi * rows + row) * o..][..o];
-                for r in 0..TILE.min(oh - TILE * ty) {
-                    for j in 0..4 {
-                        let (m0, m1, m2, m3) = (m(j), m(4 + j), m(8 + j), m(12 + j));
-                        let s = &mut s[j * o..(j + 1) * o];
-                        match r {
-                            0 => lanes3(s, m0, m1, m2, |a, b, c| a + b + c),
-                            1 => lanes(s, m1, m2, |b, c| b - c),
-                            _ => lanes3(s, m1, m2, m3, |b, c, d| b + c + d),
-                        }
+        for (row, (ty, tx)) in t.tiles_of(i) {
+            let m = |xi: usize| &m[(xi * rows + row) * o..][..o];
+            for r in 0..TILE.min(oh - TILE * ty) {
+                for j in 0..4 {
+                    let (m0, m1, m2, m3) = (m(j), m(4 + j), m(8 + j), m(12 + j));
+                    let s = &mut s[j * o..(j + 1) * o];
+                    match r {
+                        0 => lanes3(s, m0, m1, m2, |a, b, c| a + b + c),
+                        1 => lanes(s, m1, m2, |b, c| b - c),
+                        _ => lanes3(s, m1, m2, m3, |b, c, d| b + c + d),
                     }
-                    let (s0, s1, s2, s3) = (&s[..o], &s[o..2 * o], &s[2 * o..3 * o], &s[3 * o..]);
-                    let y = TILE * ty + r;
-                    for c in 0..TILE.min(ow - TILE * tx) {
-                        let pixel = &mut out[(y * ow + TILE * tx + c) * o..][..o];
-                        let finish = |v: T, b: T| {
-                            let v = v + b;
-                            if relu && v < T::zero() { T::zero() } else { v }
-                        };
-                        let values = pixel.iter_mut().zip(bias).zip(s0.iter().zip(s1)).zip(s2.iter().zip(s3));
-                        for (((out, &b), (&z0, &z1)), (&z2, &z3)) in values {
-                            *out = finish(
-                                match c {
-                                    0 => z0 + z1 + z2,
-                                    1 => z1 - z2,
-                                    _ => z1 + z2 + z3,
-                                },
-                                b,
-                            );
-                        }
+                }
+                let (s0, s1, s2, s3) = (&s[..o], &s[o..2 * o], &s[2 * o..3 * o], &s[3 * o..]);
+                let y = TILE * ty + r;
+                for c in 0..TILE.min(ow - TILE * tx) {
+                    let pixel = &mut out[(y * ow + TILE * tx + c) * o..][..o];
+                    let finish = |v: T, b: T| {
+                        let v = v + b;
+                        if relu && v < T::zero() { T::zero() } else { v }
+                    };
+                    let values = pixel.iter_mut().zip(bias).zip(s0.iter().zip(s1)).zip(s2.iter().zip(s3));
+                    for (((out, &b), (&z0, &z1)), (&z2, &z3)) in values {
+                        *out = finish(
+                            match c {
+                                0 => z0 + z1 + z2,
+                                1 => z1 - z2,
+                                _ => z1 + z2 + z3,
+                            },
+                            b,
+                        );
                     }
                 }
             }
@@ -353,7 +354,7 @@ fn transformed_output_gradients<T: WithDType>(
     t: &Tiling,
     d: &Dims,
 ) {
-    let (o, rows, (th, tw), (oh, ow)) = (d.out_channels, t.rows(), t.tiles, d.output);
+    let (o, rows, (oh, ow)) = (d.out_channels, t.rows(), d.output);
     let out_len = o * oh * ow;
     let images = grad.len() / out_len;
     let BackwardScratch { db, dm, masked, vectors, .. } = s;
@@ -364,31 +365,28 @@ fn transformed_output_gradients<T: WithDType>(
     for (i, dy) in grad.chunks_exact(out_len).enumerate() {
         let relu_out = relu_out.map(|y| &y[i * out_len..(i + 1) * out_len]);
         masked_gradient(dy, relu_out, masked, db, ChannelOrder::Last);
-        for ty in 0..th {
-            for tx in 0..tw {
-                let row = (i * th + ty) * tw + tx;
-                let at = |r: usize, c: usize| {
-                    let (y, x) = (TILE * ty + r, TILE * tx + c);
-                    if y < oh && x < ow { &masked[(y * ow + x) * o..][..o] } else { &*zero }
-                };
-                for c in 0..TILE {
-                    let (g0, g1, g2) = (at(0, c), at(1, c), at(2, c));
-                    let mut out = e[4 * c * o..(4 * c + 4) * o].chunks_exact_mut(o);
-                    let mut next = || out.next().expect("four rows");
-                    next().copy_from_slice(g0);
-                    lanes3(next(), g0, g1, g2, |a, b, c| a + b + c);
-                    lanes3(next(), g0, g1, g2, |a, b, c| a - b + c);
-                    next().copy_from_slice(g2);
-                }
-                for r in 0..4 {
-                    let at = |c: usize| &e[(4 * c + r) * o..(4 * c + r + 1) * o];
-                    let (e0, e1, e2) = (at(0), at(1), at(2));
-                    let slot = |xi: usize| (xi * rows + row) * o;
-                    dm[slot(4 * r)..][..o].copy_from_slice(e0);
-                    lanes3(&mut dm[slot(4 * r + 1)..][..o], e0, e1, e2, |a, b, c| a + b + c);
-                    lanes3(&mut dm[slot(4 * r + 2)..][..o], e0, e1, e2, |a, b, c| a - b + c);
-                    dm[slot(4 * r + 3)..][..o].copy_from_slice(e2);
-                }
+        for (row, (ty, tx)) in t.tiles_of(i) {
+            let at = |r: usize, c: usize| {
+                let (y, x) = (TILE * ty + r, TILE * tx + c);
+                if y < oh && x < ow { &masked[(y * ow + x) * o..][..o] } else { &*zero }
+            };
+            for c in 0..TILE {
+                let (g0, g1, g2) = (at(0, c), at(1, c), at(2, c));
+                let mut out = e[4 * c * o..(4 * c + 4) * o].chunks_exact_mut(o);
+                let mut next = || out.next().expect("four rows");
+                next().copy_from_slice(g0);
+                lanes3(next(), g0, g1, g2, |a, b, c| a + b + c);
+                lanes3(next(), g0, g1, g2, |a, b, c| a - b + c);
+                next().copy_from_slice(g2);
+            }
+            for r in 0..4 {
+                let at = |c: usize| &e[(4 * c + r) * o..(4 * c + r + 1) * o];
+                let (e0, e1, e2) = (at(0), at(1), at(2));
+                let slot = |xi: usize| (xi * rows + row) * o;
+                dm[slot(4 * r)..][..o].copy_from_slice(e0);
+                lanes3(&mut dm[slot(4 * r + 1)..][..o], e0, e1, e2, |a, b, c| a + b + c);
+                lanes3(&mut dm[slot(4 * r + 2)..][..o], e0, e1, e2, |a, b, c| a - b + c);
+                dm[slot(4 * r + 3)..][..o].copy_from_slice(e2);
             }
         }
     }
@@ -400,40 +398,37 @@ fn transformed_output_gradients<T: WithDType>(
 /// dx of a group's channels-last images from dV `[16][tiles][4c]`: `B e B^T` of every tile
 /// (along x, then along y) added into the pixels it read. `scratch`: 17 vectors of channels.
 fn input_gradients<T: WithDType>(dv: &[T], dx: &mut [T], scratch: &mut [T], t: &Tiling, g: &ConvGeometry, d: &Dims) {
-    let (c, cp, rows, (th, tw)) = (d.channels, t.phases, t.rows(), t.tiles);
+    let (c, cp, rows) = (d.channels, t.phases, t.rows());
     let (sum, rest) = scratch.split_at_mut(c);
     let f = &mut rest[..XI * c];
     for (i, image) in dx.chunks_exact_mut(d.image()).enumerate() {
-        for ty in 0..th {
-            for tx in 0..tw {
-                let row = (i * th + ty) * tw + tx;
-                for phase in 0..4 {
-                    let pq = (phase / 2, phase % 2);
-                    // Along x: f[4 r + v] = (e B^T)[r][v].
-                    for r in 0..4 {
-                        let e = |j: usize| &dv[((4 * r + j) * rows + row) * cp + phase * c..][..c];
-                        let (e0, e1, e2, e3) = (e(0), e(1), e(2), e(3));
-                        let mut out = f[4 * r * c..(4 * r + 4) * c].chunks_exact_mut(c);
-                        let mut next = || out.next().expect("four columns");
-                        next().copy_from_slice(e0);
-                        lanes3(next(), e1, e2, e3, |b, c, d| b - c - d);
-                        lanes3(next(), e0, e1, e2, |a, b, c| b + c - a);
-                        next().copy_from_slice(e3);
-                    }
-                    // Along y, each added into its pixel.
-                    for vv in 0..4 {
-                        let at = |r: usize| &f[(4 * r + vv) * c..(4 * r + vv + 1) * c];
-                        let (f0, f1, f2, f3) = (at(0), at(1), at(2), at(3));
-                        for u in 0..4 {
-                            let Some(p) = tap(d, g, (ty, tx), pq, (u, vv)) else { continue };
-                            match u {
-                                0 => sum.copy_from_slice(f0),
-                                1 => lanes3(sum, f1, f2, f3, |b, c, d| b - c - d),
-                                2 => lanes3(sum, f0, f1, f2, |a, b, c| b + c - a),
-                                _ => sum.copy_from_slice(f3),
-                            }
-                            image[p * c..(p + 1) * c].iter_mut().zip(&*sum).for_each(|(x, &s)| *x += s);
+        for (row, (ty, tx)) in t.tiles_of(i) {
+            for phase in 0..4 {
+                let pq = (phase / 2, phase % 2);
+                // Along x: f[4 r + v] = (e B^T)[r][v].
+                for r in 0..4 {
+                    let e = |j: usize| &dv[((4 * r + j) * rows + row) * cp + phase * c..][..c];
+                    let (e0, e1, e2, e3) = (e(0), e(1), e(2), e(3));
+                    let mut out = f[4 * r * c..(4 * r + 4) * c].chunks_exact_mut(c);
+                    let mut next = || out.next().expect("four columns");
+                    next().copy_from_slice(e0);
+                    lanes3(next(), e1, e2, e3, |b, c, d| b - c - d);
+                    lanes3(next(), e0, e1, e2, |a, b, c| b + c - a);
+                    next().copy_from_slice(e3);
+                }
+                // Along y, each added into its pixel.
+                for vv in 0..4 {
+                    let at = |r: usize| &f[(4 * r + vv) * c..(4 * r + vv + 1) * c];
+                    let (f0, f1, f2, f3) = (at(0), at(1), at(2), at(3));
+                    for u in 0..4 {
+                        let Some(p) = tap(d, g, (ty, tx), pq, (u, vv)) else { continue };
+                        match u {
+                            0 => sum.copy_from_slice(f0),
+                            1 => lanes3(sum, f1, f2, f3, |b, c, d| b - c - d),
+                            2 => lanes3(sum, f0, f1, f2, |a, b, c| b + c - a),
+                            _ => sum.copy_from_slice(f3),
                         }
+                        image[p * c..(p + 1) * c].iter_mut().zip(&*sum).for_each(|(x, &s)| *x += s);
                     }
                 }
             }
