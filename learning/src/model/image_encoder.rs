@@ -1,11 +1,12 @@
 //! The image encoder: a conv trunk, robomimic's spatial softmax (a 1x1 conv to keypoints, a
 //! softmax over the image, the expected x and y of each on a [-1, 1] grid), then a linear layer.
 
-use candle_core::{D, DType, Result, Tensor};
+use candle_core::{Result, Tensor};
 use candle_nn::{Linear, Module as _, VarBuilder, linear};
 
 use super::conv::{ChannelOrder, Conv, ConvGeometry};
 use super::resnet18::{RESNET18_CHANNELS, ResNet18};
+use super::spatial_softmax::spatial_softmax;
 use super::winograd_conv::light_trunk_order;
 
 /// Which conv trunk.
@@ -99,24 +100,4 @@ impl ImageEncoder {
         };
         self.out.forward(&spatial_softmax(&maps)?)
     }
-}
-
-/// The expected (x, y) of each channel's softmax over the image, on a [-1, 1] grid:
-/// `[batch, k, h, w]` → `[batch, 2k]` (x then y per keypoint).
-pub fn spatial_softmax(maps: &Tensor) -> Result<Tensor> {
-    let (b, k, h, w) = maps.dims4()?;
-    let device = maps.device();
-    let grid = |n: usize| -> Result<Tensor> {
-        if n == 1 {
-            return Tensor::zeros(1, DType::F32, device);
-        }
-        (Tensor::arange(0u32, n as u32, device)?.to_dtype(DType::F32)? * (2.0 / (n - 1) as f64))? - 1.0
-    };
-    let xs = grid(w)?.to_dtype(maps.dtype())?.reshape((1, 1, 1, w))?;
-    let ys = grid(h)?.to_dtype(maps.dtype())?.reshape((1, 1, h, 1))?;
-    // `softmax`, not the fused `softmax_last_dim`, which has no backward pass.
-    let attention = candle_nn::ops::softmax(&maps.reshape((b, k, h * w))?, D::Minus1)?.reshape((b, k, h, w))?;
-    let x = attention.broadcast_mul(&xs)?.sum((2, 3))?;
-    let y = attention.broadcast_mul(&ys)?.sum((2, 3))?;
-    Tensor::stack(&[x, y], D::Minus1)?.reshape((b, 2 * k))
 }
