@@ -26,7 +26,7 @@ use candle_nn::{Init, VarBuilder};
 use faer::{MatMut, MatRef};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{ConvFloat, contiguous, lane_sum, matrix, matrix_mut, product, with_slices};
+use super::cpu_buffers::{CpuFloat, contiguous, lane_sum, matrix, matrix_mut, product, with_slices};
 use super::winograd_conv;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
@@ -325,7 +325,7 @@ pub(crate) fn per_thread(images: usize) -> usize {
 }
 
 /// `out[i] = patches(x[i]) x W^T + bias` for every image, then the ReLU if asked for.
-pub(crate) fn forward_im2col<T: ConvFloat>(
+pub(crate) fn forward_im2col<T: CpuFloat>(
     x: &[T],
     weight: &[T],
     bias: &[T],
@@ -411,7 +411,7 @@ pub(crate) fn masked_gradient<T: WithDType>(
 /// per image, the ReLU's mask and the bias sums in one pass, `dW += dout^T x patches` and
 /// `dpatches = dout x W`, every operand read as stored. (candle's `sum((0, 2, 3))` for the bias and
 /// the mask as three tensor ops took 15% of a step.)
-pub(crate) fn backward_im2col<T: ConvFloat>(
+pub(crate) fn backward_im2col<T: CpuFloat>(
     x: &[T],
     weight: &[T],
     grad: &[T],
@@ -496,7 +496,7 @@ pub(crate) fn parallel_backward<T: WithDType, S: Send>(
 /// The forward pass in the faster form: Winograd's for the light trunk's 4x4 stride-2 kernels
 /// over enough channels and images, im2col + gemm for every other.
 /// With `keep`, the Winograd form also returns its transformed inputs for the backward.
-fn forward<T: ConvFloat>(
+fn forward<T: CpuFloat>(
     x: &[T],
     weight: &[T],
     bias: &[T],
@@ -514,7 +514,7 @@ fn forward<T: ConvFloat>(
 
 /// The backward pass in the same form as [`forward`]'s.
 #[allow(clippy::too_many_arguments)] // the im2col backward's, and what the forward kept
-fn backward<T: ConvFloat>(
+fn backward<T: CpuFloat>(
     x: &[T],
     weight: &[T],
     grad: &[T],
@@ -632,7 +632,7 @@ impl CustomOp3 for Conv2dOp {
 
 /// The gradients of `x` (when `need_dx`), `weight` and `bias`, on the CPU.
 #[allow(clippy::too_many_arguments)] // the backward's, as tensors
-fn gradients<T: ConvFloat>(
+fn gradients<T: CpuFloat>(
     x: &Tensor,
     weight: &Tensor,
     grad: &Tensor,

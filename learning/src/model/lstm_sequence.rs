@@ -10,7 +10,7 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use super::cpu_buffers::{contiguous, transpose, view, view_mut, with_slices};
+use super::cpu_buffers::{CpuFloat, contiguous, matrix, matrix_mut, product, with_slices};
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
 
@@ -61,18 +61,17 @@ fn sigmoid<T: nalgebra::RealField>(x: T) -> T {
     T::one() / (T::one() + (-x).exp())
 }
 
-/// A row-major `[rows, cols]` buffer transposed into a new one.
-fn transposed<T: WithDType>(data: &[T], rows: usize, cols: usize) -> Vec<T> {
-    let mut out = vec![T::zero(); data.len()];
-    transpose(data, rows, cols, &mut out);
-    out
+/// `tanh x = 1 - 2 / (e^2x + 1)`, one `exp`: libm's `tanhf` (an `expm1f` inside) was two thirds
+/// of the recurrence's time. Its error is a few units of the last place of 1, which is what the
+/// gates' sums carry anyway.
+fn tanh<T: nalgebra::RealField + Copy>(x: T) -> T {
+    let two = T::one() + T::one();
+    T::one() - two / ((two * x).exp() + T::one())
 }
 
-fn run_forward<T: WithDType + nalgebra::RealField>(proj: &[T], w_hh: &[T], s: Sizes) -> Tape<T> {
+fn run_forward<T: CpuFloat + nalgebra::RealField>(proj: &[T], w_hh: &[T], s: Sizes) -> Tape<T> {
     let (b, h) = (s.batch, s.hidden);
     let g = 4 * h;
-    // `w_hh` transposed (`[hidden, 4 hidden]`), so that `h_{t-1} x w_hh^T` is a plain product.
-    let w_hh_t = transposed(w_hh, g, h);
     let mut tape = Tape {
         gates: vec![T::zero(); s.steps * b * g],
         cells: vec![T::zero(); s.steps * b * h],
@@ -84,21 +83,21 @@ fn run_forward<T: WithDType + nalgebra::RealField>(proj: &[T], w_hh: &[T], s: Si
             row.copy_from_slice(&proj[(n * s.steps + t) * g..(n * s.steps + t + 1) * g]);
         }
         if t > 0 {
-            let previous = &tape.hidden[(t - 1) * b * h..t * b * h];
-            // pre [b, g] += previous [b, h] x w_hh_t [h, g], as column-major transposes.
-            view_mut(pre, g, b).gemm(T::one(), &view(&w_hh_t, g, h), &view(previous, h, b), T::one());
+            // pre [b, g] += h_{t-1} [b, h] x w_hh^T [h, g].
+            let previous = matrix(&tape.hidden[(t - 1) * b * h..t * b * h], b, h);
+            product(matrix_mut(pre, b, g), true, previous, matrix(w_hh, g, h).transpose());
         }
         for n in 0..b {
             let row = &mut pre[n * g..(n + 1) * g];
             let at = (t * b + n) * h;
             for j in 0..h {
                 let (i, f, c, o) =
-                    (sigmoid(row[j]), sigmoid(row[h + j]), row[2 * h + j].tanh(), sigmoid(row[3 * h + j]));
+                    (sigmoid(row[j]), sigmoid(row[h + j]), tanh(row[2 * h + j]), sigmoid(row[3 * h + j]));
                 (row[j], row[h + j], row[2 * h + j], row[3 * h + j]) = (i, f, c, o);
                 let previous = if t > 0 { tape.cells[at - b * h + j] } else { T::zero() };
                 let cell = f * previous + i * c;
                 tape.cells[at + j] = cell;
-                tape.hidden[at + j] = o * cell.tanh();
+                tape.hidden[at + j] = o * tanh(cell);
             }
         }
     }
@@ -120,7 +119,7 @@ fn batch_major<T: WithDType>(data: &[T], s: Sizes, width: usize) -> Vec<T> {
 
 /// The gradients of `proj` and `w_hh` given the hidden states', `grad` `[batch, steps, hidden]`,
 /// from the forward pass's `tape`.
-fn run_backward<T: WithDType + nalgebra::RealField>(
+fn run_backward<T: CpuFloat + nalgebra::RealField>(
     tape: &Tape<T>,
     w_hh: &[T],
     grad: &[T],
@@ -140,7 +139,7 @@ fn run_backward<T: WithDType + nalgebra::RealField>(
             for j in 0..h {
                 let (i, f, c, o) = (row[j], row[h + j], row[2 * h + j], row[3 * h + j]);
                 let dh = grad[(n * s.steps + t) * h + j] + dh_next[n * h + j];
-                let tanh_cell = tape.cells[at + j].tanh();
+                let tanh_cell = tanh(tape.cells[at + j]);
                 let dc = dh * o * (one - tanh_cell * tanh_cell) + dc_next[n * h + j];
                 let previous = if t > 0 { tape.cells[at - b * h + j] } else { T::zero() };
                 d_row[j] = dc * c * i * (one - i);
@@ -153,16 +152,16 @@ fn run_backward<T: WithDType + nalgebra::RealField>(
         if t > 0 {
             // dh_next [b, h] = d_gates_t [b, g] x w_hh [g, h].
             let d_t = &d_gates[t * b * g..(t + 1) * b * g];
-            view_mut(&mut dh_next, h, b).gemm(one, &view(w_hh, h, g), &view(d_t, g, b), T::zero());
+            product(matrix_mut(&mut dh_next, b, h), false, matrix(d_t, b, g), matrix(w_hh, g, h));
         }
     }
     // dw_hh [g, h] = sum over t >= 1 of d_gates_t^T x h_{t-1}: one product over every step.
     let mut dw_hh = vec![T::zero(); g * h];
     let rows = s.steps.saturating_sub(1) * b;
     if rows > 0 {
-        let d_t = transposed(&d_gates[b * g..], rows, g);
-        let previous = &tape.hidden[..rows * h];
-        view_mut(&mut dw_hh, h, g).gemm(one, &view(previous, h, rows), &view(&d_t, rows, g), T::zero());
+        let d_gates = matrix(&d_gates[b * g..], rows, g);
+        let previous = matrix(&tape.hidden[..rows * h], rows, h);
+        product(matrix_mut(&mut dw_hh, g, h), false, d_gates.transpose(), previous);
     }
     (batch_major(&d_gates, s, g), dw_hh)
 }
@@ -216,7 +215,7 @@ fn lock(tape: &Mutex<Option<AnyTape>>) -> MutexGuard<'_, Option<AnyTape>> {
 }
 
 /// The gradients of `proj` and `w_hh`, from the forward pass's `tape`.
-fn gradients<T: WithDType + nalgebra::RealField>(
+fn gradients<T: CpuFloat + nalgebra::RealField>(
     tape: &Tape<T>,
     proj: &Tensor,
     w_hh: &Tensor,

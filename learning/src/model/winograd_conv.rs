@@ -23,7 +23,7 @@ use candle_core::WithDType;
 use rayon::prelude::*;
 
 use super::conv::{ChannelOrder, ConvGeometry, Dims, Gradients, masked_gradient, parallel_backward, per_thread};
-use super::cpu_buffers::{ConvFloat, matrix, matrix_mut, product};
+use super::cpu_buffers::{CpuFloat, matrix, matrix_mut, product};
 
 /// Values per transformed tile (4 x 4).
 const XI: usize = 16;
@@ -287,7 +287,7 @@ fn outputs<T: WithDType>(m: &[T], out: &mut [T], bias: &[T], relu: bool, scratch
 /// `out[i] = conv(x[i]) + bias`, then the ReLU if asked for, for every channels-last image; with
 /// `keep`, also the transformed inputs V of every group, `[group][16][tiles][4c]`, for
 /// [`backward`] (which would otherwise transform the same inputs again).
-pub(crate) fn forward<T: ConvFloat>(
+pub(crate) fn forward<T: CpuFloat>(
     x: &[T],
     weight: &[T],
     bias: &[T],
@@ -439,7 +439,7 @@ fn input_gradients<T: WithDType>(dv: &[T], dx: &mut [T], scratch: &mut [T], t: &
 /// The gradients given the output's, `grad` (and the output `relu_out` when a ReLU followed),
 /// with the transformed inputs the forward `kept`, or transforming them again.
 #[allow(clippy::too_many_arguments)] // the im2col backward's, and what the forward kept
-pub(crate) fn backward<T: ConvFloat>(
+pub(crate) fn backward<T: CpuFloat>(
     x: &[T],
     weight: &[T],
     grad: &[T],
