@@ -106,6 +106,8 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
     let samples = config.data.batch * config.data.seq_len;
     let (mut load, mut forward, mut backward, mut update) = (0.0, 0.0, 0.0, 0.0);
+    // The fastest step too: on a shared machine the mean carries the neighbours' load.
+    let mut fastest = f64::INFINITY;
     for i in 0..steps + 2 {
         let t0 = Instant::now();
         let batch = sampler.next_batch(&cache, config.data.batch)?;
@@ -122,6 +124,7 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
             forward += (t2 - t1).as_secs_f64();
             backward += (t3 - t2).as_secs_f64();
             update += (t4 - t3).as_secs_f64();
+            fastest = fastest.min((t4 - t1).as_secs_f64());
         }
     }
     let n = steps as f64;
@@ -142,6 +145,7 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
         1e3 * update / n,
         n * samples as f64 / step
     );
+    println!("  fastest step: {:.1} ms, {:.0} samples/s", 1e3 * fastest, samples as f64 / fastest);
     println!("  both: {:.0} samples/s", n * samples as f64 / (load + step));
     // Inference: one step of a rollout (batch 1), recurrent state carried.
     let batch = sampler.next_batch(&cache, 1)?;
