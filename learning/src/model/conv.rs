@@ -26,7 +26,7 @@ use candle_nn::{Init, VarBuilder};
 use faer::{MatMut, MatRef};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{CpuFloat, contiguous, lane_sum, matrix, matrix_mut, product, with_slices};
+use super::cpu_buffers::{CpuFloat, contiguous, lane_sum, matrix, matrix_mut, product, recycle, with_slices};
 use super::winograd_conv;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
@@ -565,6 +565,15 @@ impl Conv2dOp {
     }
 }
 
+impl Drop for Conv2dOp {
+    /// A forward with no backward (a validation batch's) gives its kept transforms back too.
+    fn drop(&mut self) {
+        if let Some(kept) = self.kept.get_mut().ok().and_then(Option::take) {
+            recycle(kept);
+        }
+    }
+}
+
 impl CustomOp3 for Conv2dOp {
     fn name(&self) -> &'static str {
         "im2col-conv2d"
@@ -619,12 +628,15 @@ impl CustomOp3 for Conv2dOp {
         let need_dx = x.track_op();
         // Taken, so that a second backward of the same graph transforms again.
         let kept = self.kept.lock().ok().and_then(|mut slot| slot.take());
-        let kept = kept.as_ref();
         let grads = match x.dtype() {
-            DType::F32 => gradients::<f32>(x, weight, grad, relu_out, kept, need_dx, &self.geometry, &d)?,
-            DType::F64 => gradients::<f64>(x, weight, grad, relu_out, kept, need_dx, &self.geometry, &d)?,
-            other => candle_core::bail!("the convolution supports f32 and f64, not {other:?}"),
+            DType::F32 => gradients::<f32>(x, weight, grad, relu_out, kept.as_ref(), need_dx, &self.geometry, &d),
+            DType::F64 => gradients::<f64>(x, weight, grad, relu_out, kept.as_ref(), need_dx, &self.geometry, &d),
+            other => Err(candle_core::Error::Msg(format!("the convolution supports f32 and f64, not {other:?}"))),
         };
+        if let Some(kept) = kept {
+            recycle(kept);
+        }
+        let grads = grads?;
         let (dx, dw, db) = grads;
         Ok((dx, Some(dw.reshape(weight.shape())?), Some(db.reshape(bias.shape())?)))
     }

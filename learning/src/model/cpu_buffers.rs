@@ -1,12 +1,85 @@
 //! The custom CPU ops' plumbing (the convolution, the LSTM recurrence, the spatial softmax): a
 //! candle tensor read as a contiguous slice, and row-major buffers multiplied as faer matrices.
 
-use candle_core::{Layout, Result, Storage, Tensor, WithDType};
+use std::sync::Mutex;
+
+use candle_core::{CpuStorage, Layout, Result, Storage, Tensor, WithDType};
 use faer::{Accum, MatMut, MatRef, Par};
 
-/// The custom CPU ops' element types: candle's, with faer's arithmetic.
-pub(crate) trait CpuFloat: WithDType + faer::traits::ComplexField {}
-impl<T: WithDType + faer::traits::ComplexField> CpuFloat for T {}
+/// The custom CPU ops' element types: candle's, with faer's arithmetic and a [`BufferPool`].
+pub(crate) trait CpuFloat: WithDType + faer::traits::ComplexField + Pooled {}
+impl<T: WithDType + faer::traits::ComplexField + Pooled> CpuFloat for T {}
+
+/// Large buffers kept for reuse. Why: the Winograd form keeps its transformed inputs from the
+/// forward to the backward, about 140 MB a training step, and a fresh allocation of that size
+/// is faulted in and zeroed by the kernel every time (a sixth of the second layer's forward).
+/// A buffer taken holds what its last user left: the taker writes every value it reads.
+pub(crate) struct BufferPool<T> {
+    free: Mutex<Vec<Vec<T>>>,
+}
+
+/// Buffers a pool keeps at most: a training step's four kept transforms (two cameras, two
+/// layers), with room for a second model.
+const POOLED_BUFFERS: usize = 8;
+
+impl<T: WithDType> BufferPool<T> {
+    const fn new() -> Self {
+        Self { free: Mutex::new(Vec::new()) }
+    }
+
+    /// A buffer of `len` values, reused when one large enough is free (the smallest such).
+    pub(crate) fn take(&self, len: usize) -> Vec<T> {
+        let reused = self.free.lock().ok().and_then(|mut free| {
+            let (i, _) =
+                free.iter().enumerate().filter(|(_, b)| b.capacity() >= len).min_by_key(|(_, b)| b.capacity())?;
+            Some(free.swap_remove(i))
+        });
+        match reused {
+            Some(mut buffer) => {
+                buffer.resize(len, T::zero());
+                buffer
+            }
+            None => vec![T::zero(); len],
+        }
+    }
+
+    /// Keeps `buffer` for a later [`BufferPool::take`], or frees it when the pool is full.
+    pub(crate) fn give(&self, buffer: Vec<T>) {
+        if let Ok(mut free) = self.free.lock()
+            && free.len() < POOLED_BUFFERS
+        {
+            free.push(buffer);
+        }
+    }
+}
+
+/// The element types with a [`BufferPool`] each.
+pub(crate) trait Pooled: Sized + 'static {
+    fn pool() -> &'static BufferPool<Self>;
+}
+
+impl Pooled for f32 {
+    fn pool() -> &'static BufferPool<f32> {
+        static POOL: BufferPool<f32> = BufferPool::new();
+        &POOL
+    }
+}
+
+impl Pooled for f64 {
+    fn pool() -> &'static BufferPool<f64> {
+        static POOL: BufferPool<f64> = BufferPool::new();
+        &POOL
+    }
+}
+
+/// Gives a storage's buffer to its type's pool (other types are freed).
+pub(crate) fn recycle(storage: CpuStorage) {
+    match storage {
+        CpuStorage::F32(buffer) => f32::pool().give(buffer),
+        CpuStorage::F64(buffer) => f64::pool().give(buffer),
+        _ => {}
+    }
+}
 
 /// A row-major `[rows, cols]` buffer as a `rows x cols` matrix (its `.transpose()` reads it as the
 /// transpose, with no copy).

@@ -127,6 +127,20 @@ fn lanes3<T: Copy>(out: &mut [T], a: &[T], b: &[T], c: &[T], f: impl Fn(T, T, T)
     }
 }
 
+/// `out += f(a, b)` element-wise.
+fn add_lanes<T: WithDType>(out: &mut [T], a: &[T], b: &[T], f: impl Fn(T, T) -> T) {
+    for ((o, &a), &b) in out.iter_mut().zip(a).zip(b) {
+        *o += f(a, b);
+    }
+}
+
+/// `out += f(a, b, c)` element-wise.
+fn add_lanes3<T: WithDType>(out: &mut [T], a: &[T], b: &[T], c: &[T], f: impl Fn(T, T, T) -> T) {
+    for (((o, &a), &b), &c) in out.iter_mut().zip(a).zip(b).zip(c) {
+        *o += f(a, b, c);
+    }
+}
+
 /// The weights `[o, c*16]` (PyTorch's `[o, c, 4, 4]`) → U `[16][4c][o]`: `G g G^T` of each 2x2
 /// polyphase weight, `G = [1 0; 1/2 1/2; 1/2 -1/2; 0 1]`.
 fn transformed_weights<T: WithDType>(weight: &[T], d: &Dims) -> Vec<T> {
@@ -177,47 +191,76 @@ fn weight_gradient<T: WithDType>(du: &[T], d: &Dims) -> Vec<T> {
     dw
 }
 
-/// The input pixel a tile's polyphase value reads: tile `(ty, tx)`, phase `(p, q)`, position
-/// `(u, v)` of the 4x4 tile, or `None` in the zero padding.
-fn tap(
-    d: &Dims,
-    g: &ConvGeometry,
-    (ty, tx): (usize, usize),
-    (p, q): (usize, usize),
-    (u, v): (usize, usize),
-) -> Option<usize> {
-    let (h, w) = d.input;
-    let y = (2 * TILE * ty + 2 * u + p).checked_sub(g.padding.0).filter(|&y| y < h)?;
-    let x = (2 * TILE * tx + 2 * v + q).checked_sub(g.padding.1).filter(|&x| x < w)?;
-    Some(y * w + x)
+/// The zero-padded image the tiles read, `[rows][columns][c]`: `2 (3 tiles + 1)` pixels per axis
+/// from the padding's first one, so that every value a tile reads is an offset, with no test for
+/// the border. Its polyphase pixel `(Y, X)` is the two runs `[2Y + p][2X..2X + 2]` of `2c` values,
+/// `p = 0, 1`: the phases `(p, 0)` and `(p, 1)` as the polyphase channels order them.
+fn padded_size(t: &Tiling) -> (usize, usize) {
+    (2 * (TILE * t.tiles.0 + 1), 2 * (TILE * t.tiles.1 + 1))
 }
 
-/// V `[16][tiles][4c]` of a group of channels-last images (missing images' rows are left as they
-/// were). `B^T d B` of every 4x4 polyphase tile `d`, with
-/// `B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 -1 0 1]`: along y, then along x, a vector of channels at
-/// a time. `scratch`: 17 vectors of channels.
+/// Values of one padded image.
+fn padded_len(t: &Tiling, d: &Dims) -> usize {
+    let (rows, columns) = padded_size(t);
+    rows * columns * d.channels
+}
+
+/// The image's pixels that lie in the padded image: rows and columns from the first.
+fn inside(t: &Tiling, g: &ConvGeometry, d: &Dims) -> (usize, usize) {
+    let (rows, columns) = padded_size(t);
+    (d.input.0.min(rows.saturating_sub(g.padding.0)), d.input.1.min(columns.saturating_sub(g.padding.1)))
+}
+
+/// Copies a channels-last image into the padded one's interior (its border stays as it is: zero).
+fn pad<T: Copy>(image: &[T], padded: &mut [T], t: &Tiling, g: &ConvGeometry, d: &Dims) {
+    let (c, w, columns) = (d.channels, d.input.1, padded_size(t).1);
+    let (rows, run) = inside(t, g, d);
+    for y in 0..rows {
+        let to = ((y + g.padding.0) * columns + g.padding.1) * c;
+        padded[to..to + run * c].copy_from_slice(&image[y * w * c..(y * w + run) * c]);
+    }
+}
+
+/// The adjoint of [`pad`]: the padded image's interior into an image's gradient.
+fn unpad<T: Copy>(padded: &[T], image: &mut [T], t: &Tiling, g: &ConvGeometry, d: &Dims) {
+    let (c, w, columns) = (d.channels, d.input.1, padded_size(t).1);
+    let (rows, run) = inside(t, g, d);
+    for y in 0..rows {
+        let from = ((y + g.padding.0) * columns + g.padding.1) * c;
+        image[y * w * c..(y * w + run) * c].copy_from_slice(&padded[from..from + run * c]);
+    }
+}
+
+/// Where the run of tile `(ty, tx)`'s value `(u, v)` for the rows of parity `p` starts in the
+/// padded image.
+fn run_start(t: &Tiling, d: &Dims, (ty, tx): (usize, usize), p: usize, (u, v): (usize, usize)) -> usize {
+    ((2 * (TILE * ty + u) + p) * padded_size(t).1 + 2 * (TILE * tx + v)) * d.channels
+}
+
+/// V `[16][tiles][4c]` of a group of channels-last images (missing images' rows zero). `B^T d B` of every 4x4 polyphase tile `d`, with
+/// `B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 -1 0 1]`: along y, then along x, two phases (a run of
+/// `2c` values) at a time. `scratch`: 32 vectors of channels; `padded`: [`padded_len`] values,
+/// zero.
 fn transformed_inputs<T: WithDType>(
     images: &[T],
     v: &mut [T],
     scratch: &mut [T],
+    padded: &mut [T],
     t: &Tiling,
     g: &ConvGeometry,
     d: &Dims,
 ) {
-    let (c, cp, rows) = (d.channels, t.phases, t.rows());
-    let (zero, rest) = scratch.split_at_mut(c);
-    zero.fill(T::zero());
-    let rt = &mut rest[..XI * c];
+    let (run, cp, rows) = (2 * d.channels, t.phases, t.rows());
+    let rt = &mut scratch[..XI * run];
     for (i, image) in images.chunks_exact(d.image()).enumerate() {
-        let pixel = |p: Option<usize>| p.map_or(&*zero, |p| &image[p * c..(p + 1) * c]);
-        for (row, (ty, tx)) in t.tiles_of(i) {
-            for phase in 0..4 {
-                let pq = (phase / 2, phase % 2);
+        pad(image, padded, t, g, d);
+        for (row, tile) in t.tiles_of(i) {
+            for p in 0..2 {
                 // Along y: rt[4 r + v] = (B^T d)[r][v].
                 for vv in 0..4 {
-                    let value = |u: usize| pixel(tap(d, g, (ty, tx), pq, (u, vv)));
+                    let value = |u: usize| &padded[run_start(t, d, tile, p, (u, vv))..][..run];
                     let (d0, d1, d2, d3) = (value(0), value(1), value(2), value(3));
-                    let mut out = rt.chunks_exact_mut(c).skip(vv).step_by(4);
+                    let mut out = rt.chunks_exact_mut(run).skip(vv).step_by(4);
                     let mut next = || out.next().expect("four rows");
                     lanes(next(), d0, d2, |a, b| a - b);
                     lanes(next(), d1, d2, |a, b| a + b);
@@ -226,16 +269,20 @@ fn transformed_inputs<T: WithDType>(
                 }
                 // Along x, into V.
                 for r in 0..4 {
-                    let at = |j: usize| &rt[(4 * r + j) * c..(4 * r + j + 1) * c];
+                    let at = |j: usize| &rt[(4 * r + j) * run..(4 * r + j + 1) * run];
                     let (e0, e1, e2, e3) = (at(0), at(1), at(2), at(3));
-                    let slot = |xi: usize| (xi * rows + row) * cp + phase * c;
-                    lanes(&mut v[slot(4 * r)..][..c], e0, e2, |a, b| a - b);
-                    lanes(&mut v[slot(4 * r + 1)..][..c], e1, e2, |a, b| a + b);
-                    lanes(&mut v[slot(4 * r + 2)..][..c], e2, e1, |a, b| a - b);
-                    lanes(&mut v[slot(4 * r + 3)..][..c], e3, e1, |a, b| a - b);
+                    let slot = |xi: usize| (xi * rows + row) * cp + p * run;
+                    lanes(&mut v[slot(4 * r)..][..run], e0, e2, |a, b| a - b);
+                    lanes(&mut v[slot(4 * r + 1)..][..run], e1, e2, |a, b| a + b);
+                    lanes(&mut v[slot(4 * r + 2)..][..run], e2, e1, |a, b| a - b);
+                    lanes(&mut v[slot(4 * r + 3)..][..run], e3, e1, |a, b| a - b);
                 }
             }
         }
+    }
+    let present = images.len() / d.image() * t.per_image();
+    for xi in 0..XI {
+        v[(xi * rows + present) * cp..(xi + 1) * rows * cp].fill(T::zero());
     }
 }
 
@@ -302,33 +349,50 @@ pub(crate) fn forward<T: CpuFloat>(
     let u = transformed_weights(weight, d);
     let out_len = o * d.output.0 * d.output.1;
     let mut out = vec![T::zero(); images * out_len];
-    let one_group = |v: &mut [T], m: &mut [T], s: &mut [T], out: &mut [T], inputs: &[T]| {
-        transformed_inputs(inputs, v, s, &t, g, d);
+    let one_group = |v: &mut [T], s: &mut ForwardScratch<T>, out: &mut [T], inputs: &[T]| {
+        transformed_inputs(inputs, v, &mut s.vectors, &mut s.padded, &t, g, d);
         for xi in 0..XI {
-            let m = matrix_mut(&mut m[xi * rows * o..(xi + 1) * rows * o], rows, o);
+            let m = matrix_mut(&mut s.m[xi * rows * o..(xi + 1) * rows * o], rows, o);
             let v = matrix(&v[xi * rows * cp..(xi + 1) * rows * cp], rows, cp);
             product(m, false, v, matrix(&u[xi * cp * o..(xi + 1) * cp * o], cp, o));
         }
-        outputs(m, out, bias, relu, s, &t, d);
+        outputs(&s.m, out, bias, relu, &mut s.vectors, &t, d);
     };
     let groups = out.par_chunks_mut(t.group * out_len).zip(x.par_chunks(t.group * d.image()));
     let min_len = per_thread(images.div_ceil(t.group));
-    let scratch_len = (XI + 1) * d.channels.max(o);
-    let scratch = || (vec![T::zero(); XI * rows * o], vec![T::zero(); scratch_len]);
+    let zeros = |n| vec![T::zero(); n];
+    let scratch =
+        || ForwardScratch { m: zeros(XI * rows * o), vectors: zeros(vectors_len(d)), padded: zeros(padded_len(&t, d)) };
     if keep {
-        let mut kept = vec![T::zero(); t.kept_len(images)];
+        let mut kept = T::pool().take(t.kept_len(images));
         groups
             .zip(kept.par_chunks_mut(t.transformed_len()))
             .with_min_len(min_len)
-            .for_each_init(scratch, |(m, s), ((out, inputs), v)| one_group(v, m, s, out, inputs));
+            .for_each_init(scratch, |s, ((out, inputs), v)| one_group(v, s, out, inputs));
         (out, Some(kept))
     } else {
         groups.with_min_len(min_len).for_each_init(
-            || (vec![T::zero(); t.transformed_len()], scratch()),
-            |(v, (m, s)), (out, inputs)| one_group(v, m, s, out, inputs),
+            || (zeros(t.transformed_len()), scratch()),
+            |(v, s), (out, inputs)| one_group(v, s, out, inputs),
         );
         (out, None)
     }
+}
+
+/// Values of the transforms' vectors: 32 of input channels (16 runs of two phases) or 13 of
+/// output channels.
+fn vectors_len(d: &Dims) -> usize {
+    (2 * XI * d.channels).max(13 * d.out_channels)
+}
+
+/// Per-thread scratch buffers of [`forward`].
+struct ForwardScratch<T> {
+    /// One group's products M.
+    m: Vec<T>,
+    /// Vectors of channels for the transforms.
+    vectors: Vec<T>,
+    /// One image, zero-padded ([`padded_size`]).
+    padded: Vec<T>,
 }
 
 /// Per-thread sums and scratch buffers of [`backward`].
@@ -342,6 +406,10 @@ struct BackwardScratch<T> {
     masked: Vec<T>,
     /// Vectors of channels for the transforms.
     vectors: Vec<T>,
+    /// One image, zero-padded ([`padded_size`]), when the forward kept no V.
+    padded: Vec<T>,
+    /// One image's gradient, padded as the image.
+    padded_dx: Vec<T>,
 }
 
 /// dM `[16][tiles][o]` of a group's masked output gradients (the bias sums added into `db`):
@@ -396,43 +464,48 @@ fn transformed_output_gradients<T: WithDType>(
 }
 
 /// dx of a group's channels-last images from dV `[16][tiles][4c]`: `B e B^T` of every tile
-/// (along x, then along y) added into the pixels it read. `scratch`: 17 vectors of channels.
-fn input_gradients<T: WithDType>(dv: &[T], dx: &mut [T], scratch: &mut [T], t: &Tiling, g: &ConvGeometry, d: &Dims) {
-    let (c, cp, rows) = (d.channels, t.phases, t.rows());
-    let (sum, rest) = scratch.split_at_mut(c);
-    let f = &mut rest[..XI * c];
+/// (along x, then along y) added into the padded image's values it read, then its interior into
+/// dx. `scratch`: 32 vectors of channels; `padded`: [`padded_len`] values.
+#[allow(clippy::too_many_arguments)] // the transform's buffers and the call's sizes
+fn input_gradients<T: WithDType>(
+    dv: &[T],
+    dx: &mut [T],
+    scratch: &mut [T],
+    padded: &mut [T],
+    t: &Tiling,
+    g: &ConvGeometry,
+    d: &Dims,
+) {
+    let (run, cp, rows) = (2 * d.channels, t.phases, t.rows());
+    let f = &mut scratch[..XI * run];
     for (i, image) in dx.chunks_exact_mut(d.image()).enumerate() {
-        for (row, (ty, tx)) in t.tiles_of(i) {
-            for phase in 0..4 {
-                let pq = (phase / 2, phase % 2);
+        padded.fill(T::zero());
+        for (row, tile) in t.tiles_of(i) {
+            for p in 0..2 {
                 // Along x: f[4 r + v] = (e B^T)[r][v].
                 for r in 0..4 {
-                    let e = |j: usize| &dv[((4 * r + j) * rows + row) * cp + phase * c..][..c];
+                    let e = |j: usize| &dv[((4 * r + j) * rows + row) * cp + p * run..][..run];
                     let (e0, e1, e2, e3) = (e(0), e(1), e(2), e(3));
-                    let mut out = f[4 * r * c..(4 * r + 4) * c].chunks_exact_mut(c);
+                    let mut out = f[4 * r * run..(4 * r + 4) * run].chunks_exact_mut(run);
                     let mut next = || out.next().expect("four columns");
                     next().copy_from_slice(e0);
                     lanes3(next(), e1, e2, e3, |b, c, d| b - c - d);
                     lanes3(next(), e0, e1, e2, |a, b, c| b + c - a);
                     next().copy_from_slice(e3);
                 }
-                // Along y, each added into its pixel.
+                // Along y, each added into the run it read.
                 for vv in 0..4 {
-                    let at = |r: usize| &f[(4 * r + vv) * c..(4 * r + vv + 1) * c];
+                    let at = |r: usize| &f[(4 * r + vv) * run..(4 * r + vv + 1) * run];
                     let (f0, f1, f2, f3) = (at(0), at(1), at(2), at(3));
-                    for u in 0..4 {
-                        let Some(p) = tap(d, g, (ty, tx), pq, (u, vv)) else { continue };
-                        match u {
-                            0 => sum.copy_from_slice(f0),
-                            1 => lanes3(sum, f1, f2, f3, |b, c, d| b - c - d),
-                            2 => lanes3(sum, f0, f1, f2, |a, b, c| b + c - a),
-                            _ => sum.copy_from_slice(f3),
-                        }
-                        image[p * c..(p + 1) * c].iter_mut().zip(&*sum).for_each(|(x, &s)| *x += s);
-                    }
+                    let start = |u: usize| run_start(t, d, tile, p, (u, vv));
+                    add_lanes(&mut padded[start(0)..][..run], f0, f0, |a, _| a);
+                    add_lanes3(&mut padded[start(1)..][..run], f1, f2, f3, |b, c, d| b - c - d);
+                    add_lanes3(&mut padded[start(2)..][..run], f0, f1, f2, |a, b, c| b + c - a);
+                    add_lanes(&mut padded[start(3)..][..run], f3, f3, |a, _| a);
                 }
             }
         }
+        unpad(padded, image, t, g, d);
     }
 }
 
@@ -464,7 +537,9 @@ pub(crate) fn backward<T: CpuFloat>(
         dm: zeros(XI * rows * o),
         dv: if need_dx { zeros(XI * rows * cp) } else { Vec::new() },
         masked: zeros(out_len),
-        vectors: zeros((XI + 1) * d.channels.max(o)),
+        vectors: zeros(vectors_len(d)),
+        padded: if kept.is_some() { Vec::new() } else { zeros(padded_len(&t, d)) },
+        padded_dx: if need_dx { zeros(padded_len(&t, d)) } else { Vec::new() },
     };
     let step = |mut s: BackwardScratch<T>, (k, dx): (usize, Option<&mut [T]>)| {
         let group = k * t.group..(k * t.group + t.group).min(images);
@@ -475,7 +550,7 @@ pub(crate) fn backward<T: CpuFloat>(
             Some(kept) => &kept[k * t.transformed_len()..][..t.transformed_len()],
             None => {
                 let inputs = &x[group.start * d.image()..group.end * d.image()];
-                transformed_inputs(inputs, &mut s.v, &mut s.vectors, &t, g, d);
+                transformed_inputs(inputs, &mut s.v, &mut s.vectors, &mut s.padded, &t, g, d);
                 &s.v
             }
         };
@@ -490,7 +565,7 @@ pub(crate) fn backward<T: CpuFloat>(
             }
         }
         if let Some(dx) = dx {
-            input_gradients(&s.dv, dx, &mut s.vectors, &t, g, d);
+            input_gradients(&s.dv, dx, &mut s.vectors, &mut s.padded_dx, &t, g, d);
         }
         s
     };
@@ -504,6 +579,7 @@ mod tests {
     use super::*;
     use crate::model::conv::tests::{assert_close, reordered, values};
     use crate::model::conv::{self, ChannelOrder::First, ChannelOrder::Last};
+    use crate::model::cpu_buffers::Pooled as _;
 
     #[test]
     fn the_winograd_form_matches_im2col_in_values_and_gradients() {
@@ -530,6 +606,8 @@ mod tests {
             let first =
                 |values: &[f64], channels: usize, size: (usize, usize)| reordered(values, n, channels, size, First);
             for relu in [false, true] {
+                // The kept transforms come from the pool: one left holding NaNs must not show.
+                f64::pool().give(vec![f64::NAN; Tiling::new(&ours, n).kept_len(n)]);
                 let (y, kept) = forward(&x_last, &weight, &bias, relu, true, &g, &ours);
                 let theirs = conv::forward_im2col(&x, &weight, &bias, relu, &g, &reference);
                 assert_close(&first(&y, o, output), &theirs, "forward");
