@@ -109,6 +109,14 @@ pub(crate) fn contiguous<'a, T: WithDType>(values: &'a [T], layout: &Layout) -> 
     }
 }
 
+/// [`contiguous`], writable (an in-place op's destination).
+pub(crate) fn contiguous_mut<'a, T: WithDType>(values: &'a mut [T], layout: &Layout) -> Result<&'a mut [T]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&mut values[start..end]),
+        None => candle_core::bail!("a custom CPU op needs contiguous inputs"),
+    }
+}
+
 /// The values of CPU tensors (each made contiguous), as slices in the same order.
 pub(crate) fn with_slices<T: WithDType, R>(tensors: &[&Tensor], f: impl FnOnce(&[&[T]]) -> Result<R>) -> Result<R> {
     let tensors = tensors.iter().map(|t| t.contiguous()).collect::<Result<Vec<_>>>()?;

@@ -24,7 +24,7 @@ mod winograd_conv;
 
 pub use action_distribution::{ActionDistribution, BINARY_ENTRIES, BinaryActions, DEFAULT_BINARY_CUTOFF, truncated};
 pub use conv::{ChannelOrder, Conv, ConvGeometry};
-pub(crate) use cpu_buffers::with_slices;
+pub(crate) use cpu_buffers::{contiguous, contiguous_mut};
 pub use cvae::{Cvae, CvaeLoss, DetectorConfig, DetectorNetworkConfig, DetectorSignals};
 pub use detector_state::{DetectorStateConfig, StateImage, detector_states};
 pub use gmm::{Gmm, GmmConfig, GmmHead, softplus};

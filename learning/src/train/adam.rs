@@ -6,12 +6,12 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use candle_core::backend::BackendStorage as _;
 use candle_core::backprop::GradStore;
-use candle_core::{DType, Result, Tensor, Var, WithDType};
-
+use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var, WithDType};
 use rayon::prelude::*;
 
-use crate::model::with_slices;
+use crate::model::{contiguous, contiguous_mut};
 
 /// The optimiser: one (first moment, second moment) per variable.
 #[derive(Debug)]
@@ -59,11 +59,7 @@ impl Adam {
         for (_, var, m, v) in &self.vars {
             let Some(g) = grads.get(var) else { continue };
             if var.device().is_cpu() {
-                match var.dtype() {
-                    DType::F32 => fused_step::<f32>(var, m, v, g, [b1, b2, eps, lr, correction1, correction2])?,
-                    DType::F64 => fused_step::<f64>(var, m, v, g, [b1, b2, eps, lr, correction1, correction2])?,
-                    other => candle_core::bail!("Adam supports f32 and f64 weights, not {other:?}"),
-                }
+                fused_step(var, m, v, g, [b1, b2, eps, lr, correction1, correction2])?;
                 continue;
             }
             let next_m = ((m.as_tensor() * b1)? + (g * (1.0 - b1))?)?;
@@ -113,39 +109,137 @@ impl Adam {
     }
 }
 
-/// One variable's update on the CPU in a single pass over its weights, moments and gradient (the
-/// same arithmetic as the tensor ops above, which made ~12 weight-sized tensors per variable).
+/// One variable's update on the CPU, in place: each moment in one pass over itself and the
+/// gradient, then the weights in one over themselves and the moments (the same arithmetic as the
+/// tensor ops above, which made ~12 weight-sized tensors per variable; making three fresh ones and
+/// copying them in was a step's largest source of page faults after the convolutions).
 /// `[beta1, beta2, eps, lr, correction1, correction2]`.
-fn fused_step<T: WithDType + nalgebra::RealField>(var: &Var, m: &Var, v: &Var, g: &Tensor, h: [f64; 6]) -> Result<()> {
+fn fused_step(var: &Var, m: &Var, v: &Var, g: &Tensor, h: [f64; 6]) -> Result<()> {
     if g.shape() != var.shape() {
         candle_core::bail!("a {:?} gradient for a {:?} weight", g.shape(), var.shape())
     }
-    let [b1, b2, eps, lr, c1, c2] = h.map(<T as WithDType>::from_f64);
-    let one = <T as WithDType>::from_f64(1.0);
-    let (next_w, next_m, next_v) = with_slices::<T, _>(&[var.as_tensor(), m.as_tensor(), v.as_tensor(), g], |s| {
-        let (w, mv, vv, gv) = (s[0], s[1], s[2], s[3]);
-        let zeros = || vec![T::zero(); w.len()];
-        let (mut nw, mut nm, mut nv) = (zeros(), zeros(), zeros());
-        // In parallel chunks: the divisions and square roots dominate, not memory.
-        const CHUNK: usize = 1 << 14;
-        nw.par_chunks_mut(CHUNK).zip(nm.par_chunks_mut(CHUNK)).zip(nv.par_chunks_mut(CHUNK)).enumerate().for_each(
-            |(i, ((nw, nm), nv))| {
-                let at = i * CHUNK;
-                for j in 0..nw.len() {
-                    let g = gv[at + j];
-                    let m = mv[at + j] * b1 + g * (one - b1);
-                    let v = vv[at + j] * b2 + g * g * (one - b2);
-                    let denom = (v / c2).sqrt() + eps;
-                    nw[j] = w[at + j] - m / c1 / denom * lr;
-                    nm[j] = m;
-                    nv[j] = v;
-                }
-            },
-        );
-        Ok((nw, nm, nv))
-    })?;
-    let (shape, device) = (var.shape(), var.device());
-    var.set(&Tensor::from_vec(next_w, shape, device)?)?;
-    m.set(&Tensor::from_vec(next_m, shape, device)?)?;
-    v.set(&Tensor::from_vec(next_v, shape, device)?)
+    let [b1, b2, eps, lr, c1, c2] = h;
+    let g = g.contiguous()?;
+    m.inplace_op2(&g, &MomentUpdate { beta: b1, squared: false })?;
+    v.inplace_op2(&g, &MomentUpdate { beta: b2, squared: true })?;
+    var.inplace_op3(m.as_tensor(), v.as_tensor(), &WeightUpdate { eps, lr, c1, c2 })
+}
+
+/// Values per rayon task of an update: the divisions and square roots dominate, not memory.
+const CHUNK: usize = 1 << 14;
+
+/// `m = beta m + (1 - beta) g`, or with `g^2` for the second moment.
+struct MomentUpdate {
+    beta: f64,
+    squared: bool,
+}
+
+impl MomentUpdate {
+    fn apply<T: WithDType>(&self, m: &mut [T], g: &[T]) {
+        let (beta, one) = (T::from_f64(self.beta), T::from_f64(1.0));
+        m.par_chunks_mut(CHUNK).zip(g.par_chunks(CHUNK)).for_each(|(m, g)| {
+            for (m, &g) in m.iter_mut().zip(g) {
+                let g = if self.squared { g * g } else { g };
+                *m = *m * beta + g * (one - beta);
+            }
+        });
+    }
+}
+
+impl InplaceOp2 for MomentUpdate {
+    fn name(&self) -> &'static str {
+        "adam-moment"
+    }
+
+    fn cpu_fwd(&self, m: &mut CpuStorage, ml: &Layout, g: &CpuStorage, gl: &Layout) -> Result<()> {
+        match (m, g) {
+            (CpuStorage::F32(m), CpuStorage::F32(g)) => self.apply(contiguous_mut(m, ml)?, contiguous(g, gl)?),
+            (CpuStorage::F64(m), CpuStorage::F64(g)) => self.apply(contiguous_mut(m, ml)?, contiguous(g, gl)?),
+            (m, _) => candle_core::bail!("Adam supports f32 and f64 weights, not {:?}", m.dtype()),
+        }
+        Ok(())
+    }
+}
+
+/// `w -= m / c1 / (sqrt(v / c2) + eps) lr`.
+struct WeightUpdate {
+    eps: f64,
+    lr: f64,
+    c1: f64,
+    c2: f64,
+}
+
+impl WeightUpdate {
+    fn apply<T: WithDType + nalgebra::RealField>(&self, w: &mut [T], m: &[T], v: &[T]) {
+        let [eps, lr, c1, c2] = [self.eps, self.lr, self.c1, self.c2].map(<T as WithDType>::from_f64);
+        w.par_chunks_mut(CHUNK).zip(m.par_chunks(CHUNK)).zip(v.par_chunks(CHUNK)).for_each(|((w, m), v)| {
+            for ((w, &m), &v) in w.iter_mut().zip(m).zip(v) {
+                let denom = (v / c2).sqrt() + eps;
+                *w -= m / c1 / denom * lr;
+            }
+        });
+    }
+}
+
+impl InplaceOp3 for WeightUpdate {
+    fn name(&self) -> &'static str {
+        "adam-weights"
+    }
+
+    fn cpu_fwd(
+        &self,
+        w: &mut CpuStorage,
+        wl: &Layout,
+        m: &CpuStorage,
+        ml: &Layout,
+        v: &CpuStorage,
+        vl: &Layout,
+    ) -> Result<()> {
+        match (w, m, v) {
+            (CpuStorage::F32(w), CpuStorage::F32(m), CpuStorage::F32(v)) => {
+                self.apply(contiguous_mut(w, wl)?, contiguous(m, ml)?, contiguous(v, vl)?)
+            }
+            (CpuStorage::F64(w), CpuStorage::F64(m), CpuStorage::F64(v)) => {
+                self.apply(contiguous_mut(w, wl)?, contiguous(m, ml)?, contiguous(v, vl)?)
+            }
+            (w, _, _) => candle_core::bail!("Adam supports f32 and f64 weights, not {:?}", w.dtype()),
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::Device;
+
+    use super::*;
+
+    #[test]
+    fn three_steps_move_the_weights_as_pytorchs_adam_does() {
+        let device = Device::Cpu;
+        let start = [0.5, -1.0, 2.0, 0.0, 3.0];
+        let var = Var::new(&start, &device).unwrap();
+        let mut adam = Adam::new(vec![("w".into(), var.clone())], 0.01).unwrap();
+        // PyTorch's torch.optim.Adam, value by value.
+        let (mut w, mut m, mut v) = (start, [0.0; 5], [0.0; 5]);
+        for (t, g) in [[0.1, -0.2, 0.3, 0.0, 5.0], [1.0, 0.5, -0.25, 2.0, -5.0], [-0.3, 0.0, 0.1, 1e-3, 1.0]]
+            .into_iter()
+            .enumerate()
+        {
+            let loss = (var.as_tensor() * Tensor::new(&g, &device).unwrap()).unwrap().sum_all().unwrap();
+            adam.step(&loss.backward().unwrap()).unwrap();
+            let step = (t + 1) as i32;
+            for i in 0..5 {
+                m[i] = 0.9 * m[i] + 0.1 * g[i];
+                v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
+                let denom = (v[i] / (1.0 - 0.999f64.powi(step))).sqrt() + 1e-8;
+                w[i] -= 0.01 * m[i] / (1.0 - 0.9f64.powi(step)) / denom;
+            }
+            let ours = var.as_tensor().to_vec1::<f64>().unwrap();
+            for (a, b) in ours.iter().zip(&w) {
+                assert!((a - b).abs() < 1e-15, "step {step}: {ours:?} against {w:?}");
+            }
+        }
+        assert_eq!(adam.steps(), 3);
+    }
 }
