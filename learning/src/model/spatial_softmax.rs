@@ -9,6 +9,8 @@
 
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp1, D, DType, Layout, Result, Shape, Tensor, WithDType};
+use std::sync::{Mutex, MutexGuard};
+
 use rayon::prelude::*;
 
 use super::cpu_buffers::{contiguous, with_slices};
@@ -18,7 +20,8 @@ use super::cpu_buffers::{contiguous, with_slices};
 pub fn spatial_softmax(maps: &Tensor) -> Result<Tensor> {
     if maps.device().is_cpu() && matches!(maps.dtype(), DType::F32 | DType::F64) {
         let (b, k, _, _) = maps.dims4()?;
-        return maps.contiguous()?.apply_op1(SpatialSoftmaxOp)?.reshape((b, 2 * k));
+        let op = SpatialSoftmaxOp { keep: maps.track_op(), attention: Mutex::new(None) };
+        return maps.contiguous()?.apply_op1(op)?.reshape((b, 2 * k));
     }
     spatial_softmax_as_tensor_ops(maps)
 }
@@ -48,7 +51,13 @@ fn grid<T: WithDType>(i: usize, n: usize) -> T {
 }
 
 /// `[b, k, h, w]` → `[b, k, 2]`.
-struct SpatialSoftmaxOp;
+struct SpatialSoftmaxOp {
+    /// Whether a backward will follow, so that the forward keeps the attention for it.
+    keep: bool,
+    /// The softmax of every map, from the forward to the backward (which turns it into the
+    /// maps' gradient in place).
+    attention: Mutex<Option<CpuStorage>>,
+}
 
 /// Maps per rayon task: a few thousand values each, so that the task overhead stays small.
 const MAPS_PER_TASK: usize = 32;
@@ -75,39 +84,71 @@ fn attend<T: WithDType + nalgebra::RealField>(m: &[T], attention: &mut [T], (h, 
     [x, y]
 }
 
-fn forward<T: WithDType + nalgebra::RealField>(maps: &[T], (h, w): (usize, usize)) -> Vec<T> {
+/// The points of every map, and with `keep` the attention of every map (otherwise one map's at a
+/// time, per task).
+fn forward<T: WithDType + nalgebra::RealField>(
+    maps: &[T],
+    (h, w): (usize, usize),
+    keep: bool,
+) -> (Vec<T>, Option<Vec<T>>) {
     let plane = h * w;
-    let mut out = vec![T::zero(); 2 * maps.len() / plane.max(1)];
-    out.par_chunks_mut(2 * MAPS_PER_TASK).zip(maps.par_chunks(MAPS_PER_TASK * plane)).for_each_init(
-        || vec![T::zero(); plane],
-        |attention, (out, maps)| {
-            for (point, m) in out.chunks_exact_mut(2).zip(maps.chunks_exact(plane)) {
-                point.copy_from_slice(&attend(m, attention, (h, w)));
-            }
-        },
-    );
-    out
-}
-
-/// `d m_i = a_i (gx (x_i - x) + gy (y_i - y))` for every map, the attention computed again.
-fn backward<T: WithDType + nalgebra::RealField>(maps: &[T], grad: &[T], (h, w): (usize, usize)) -> Vec<T> {
-    let plane = h * w;
-    let mut dm = vec![T::zero(); maps.len()];
-    dm.par_chunks_mut(MAPS_PER_TASK * plane)
-        .zip(maps.par_chunks(MAPS_PER_TASK * plane))
-        .zip(grad.par_chunks(2 * MAPS_PER_TASK))
-        .for_each(|((dm, maps), grad)| {
-            for ((dm, m), g) in dm.chunks_exact_mut(plane).zip(maps.chunks_exact(plane)).zip(grad.chunks_exact(2)) {
-                let [x, y] = attend(m, dm, (h, w));
-                for (row, values) in dm.chunks_exact_mut(w).enumerate() {
-                    let dy = g[1] * (grid::<T>(row, h) - y);
-                    for (column, d) in values.iter_mut().enumerate() {
-                        *d *= g[0] * (grid::<T>(column, w) - x) + dy;
-                    }
-                }
+    let mut out = vec![T::zero(); 2 * maps.len() / plane];
+    let tasks = out.par_chunks_mut(2 * MAPS_PER_TASK).zip(maps.par_chunks(MAPS_PER_TASK * plane));
+    if keep {
+        let mut attention = vec![T::zero(); maps.len()];
+        tasks.zip(attention.par_chunks_mut(MAPS_PER_TASK * plane)).for_each(|((out, maps), attention)| {
+            let maps = maps.chunks_exact(plane).zip(attention.chunks_exact_mut(plane));
+            for (point, (m, a)) in out.chunks_exact_mut(2).zip(maps) {
+                point.copy_from_slice(&attend(m, a, (h, w)));
             }
         });
-    dm
+        (out, Some(attention))
+    } else {
+        tasks.for_each_init(
+            || vec![T::zero(); plane],
+            |a, (out, maps)| {
+                for (point, m) in out.chunks_exact_mut(2).zip(maps.chunks_exact(plane)) {
+                    point.copy_from_slice(&attend(m, a, (h, w)));
+                }
+            },
+        );
+        (out, None)
+    }
+}
+
+/// The attention `a` of every map turned into the maps' gradient in place, given the points and
+/// their gradient: `d m_i = a_i (gx (x_i - x) + gy (y_i - y))`.
+fn backward<T: WithDType>(mut attention: Vec<T>, points: &[T], grad: &[T], (h, w): (usize, usize)) -> Vec<T> {
+    let plane = h * w;
+    let tasks = attention.par_chunks_mut(MAPS_PER_TASK * plane).zip(points.par_chunks(2 * MAPS_PER_TASK));
+    tasks.zip(grad.par_chunks(2 * MAPS_PER_TASK)).for_each(|((a, points), grad)| {
+        for ((a, p), g) in a.chunks_exact_mut(plane).zip(points.chunks_exact(2)).zip(grad.chunks_exact(2)) {
+            for (row, values) in a.chunks_exact_mut(w).enumerate() {
+                let dy = g[1] * (grid::<T>(row, h) - p[1]);
+                for (column, d) in values.iter_mut().enumerate() {
+                    *d *= g[0] * (grid::<T>(column, w) - p[0]) + dy;
+                }
+            }
+        }
+    });
+    attention
+}
+
+/// The maps' gradient, from the kept attention or (a second backward of the same graph) the maps.
+fn gradient<T: WithDType + nalgebra::RealField>(
+    kept: Option<Vec<T>>,
+    maps: &Tensor,
+    points: &Tensor,
+    grad: &Tensor,
+) -> Result<Tensor> {
+    let (_, _, h, w) = maps.dims4()?;
+    with_slices::<T, _>(&[maps, points, grad], |v| {
+        let attention = match kept {
+            Some(a) if a.len() == v[0].len() => a,
+            _ => forward(v[0], (h, w), true).1.unwrap_or_default(),
+        };
+        Tensor::from_vec(backward(attention, v[1], v[2], (h, w)), maps.shape(), maps.device())
+    })
 }
 
 impl CustomOp1 for SpatialSoftmaxOp {
@@ -120,27 +161,34 @@ impl CustomOp1 for SpatialSoftmaxOp {
         if h * w == 0 {
             candle_core::bail!("a spatial softmax over empty {h}x{w} maps")
         }
-        let out = match storage {
-            CpuStorage::F32(maps) => CpuStorage::F32(forward(contiguous(maps, layout)?, (h, w))),
-            CpuStorage::F64(maps) => CpuStorage::F64(forward(contiguous(maps, layout)?, (h, w))),
+        fn stored<T: WithDType>((out, kept): (Vec<T>, Option<Vec<T>>)) -> (CpuStorage, Option<CpuStorage>) {
+            (T::to_cpu_storage_owned(out), kept.map(T::to_cpu_storage_owned))
+        }
+        let (out, kept) = match storage {
+            CpuStorage::F32(maps) => stored(forward(contiguous(maps, layout)?, (h, w), self.keep)),
+            CpuStorage::F64(maps) => stored(forward(contiguous(maps, layout)?, (h, w), self.keep)),
             other => candle_core::bail!("the spatial softmax supports f32 and f64, not {:?}", other.dtype()),
         };
+        *lock(&self.attention) = kept;
         Ok((out, Shape::from((b, k, 2))))
     }
 
-    fn bwd(&self, maps: &Tensor, _points: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let (_, _, h, w) = maps.dims4()?;
-        let dm = match maps.dtype() {
-            DType::F32 => with_slices::<f32, _>(&[maps, grad], |v| {
-                Tensor::from_vec(backward(v[0], v[1], (h, w)), maps.shape(), maps.device())
-            })?,
-            DType::F64 => with_slices::<f64, _>(&[maps, grad], |v| {
-                Tensor::from_vec(backward(v[0], v[1], (h, w)), maps.shape(), maps.device())
-            })?,
-            other => candle_core::bail!("the spatial softmax supports f32 and f64, not {other:?}"),
+    fn bwd(&self, maps: &Tensor, points: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let kept = lock(&self.attention).take();
+        let dm = match (maps.dtype(), kept) {
+            (DType::F32, Some(CpuStorage::F32(kept))) => gradient(Some(kept), maps, points, grad)?,
+            (DType::F32, _) => gradient::<f32>(None, maps, points, grad)?,
+            (DType::F64, Some(CpuStorage::F64(kept))) => gradient(Some(kept), maps, points, grad)?,
+            (DType::F64, _) => gradient::<f64>(None, maps, points, grad)?,
+            (other, _) => candle_core::bail!("the spatial softmax supports f32 and f64, not {other:?}"),
         };
         Ok(Some(dm))
     }
+}
+
+fn lock(slot: &Mutex<Option<CpuStorage>>) -> MutexGuard<'_, Option<CpuStorage>> {
+    // A panic while holding the lock leaves the slot whole or empty (set in one assignment).
+    slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 #[cfg(test)]
@@ -158,12 +206,18 @@ mod tests {
             let mix = Tensor::randn(0f64, 1.0, (b, 2 * k), &device).unwrap();
             let run = |f: fn(&Tensor) -> Result<Tensor>| {
                 let points = f(maps.as_tensor()).unwrap();
-                let grads = (&points * &mix).unwrap().sum_all().unwrap().backward().unwrap();
-                let dm = grads.get(maps.as_tensor()).expect("a gradient").flatten_all().unwrap();
-                (points.flatten_all().unwrap().to_vec1::<f64>().unwrap(), dm.to_vec1::<f64>().unwrap())
+                let loss = (&points * &mix).unwrap().sum_all().unwrap();
+                // Twice: the first from the kept attention, the second from the maps again.
+                let [first, second] = [(); 2].map(|_| {
+                    let grads = loss.backward().unwrap();
+                    grads.get(maps.as_tensor()).expect("a gradient").flatten_all().unwrap().to_vec1::<f64>().unwrap()
+                });
+                (points.flatten_all().unwrap().to_vec1::<f64>().unwrap(), first, second)
             };
             let (ours, theirs) = (run(spatial_softmax), run(spatial_softmax_as_tensor_ops));
-            for (what, a, b) in [("points", &ours.0, &theirs.0), ("gradient", &ours.1, &theirs.1)] {
+            let pairs =
+                [("points", &ours.0, &theirs.0), ("gradient", &ours.1, &theirs.1), ("again", &ours.2, &theirs.1)];
+            for (what, a, b) in pairs {
                 assert_eq!(a.len(), b.len());
                 for (x, y) in a.iter().zip(b) {
                     assert!((x - y).abs() < 1e-12, "{what} of {:?}: {x} against {y}", maps.shape());
