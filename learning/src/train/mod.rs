@@ -2,6 +2,7 @@
 //! loops, the metrics log and plots.
 
 mod adam;
+mod batch_prefetch;
 mod checkpoint;
 mod detector_config;
 mod detector_trainer;
@@ -12,6 +13,7 @@ mod trainer;
 mod weight_average;
 
 pub use adam::Adam;
+pub use batch_prefetch::{prefetch, take_batch};
 pub use checkpoint::{
     CheckpointInfo, DetectorCheckpointInfo, TRAINED_WEIGHTS, best_dir, checkpoint_dir, epoch_dir, load_detector,
     load_policy, read_checkpoint_info, read_detector_info, save_checkpoint, saved_epochs,

@@ -8,8 +8,8 @@ use momart_learning::data::{SequenceSampler, split_by_episode};
 use momart_learning::eval::{RolloutSettings, default_jobs, evaluate, score_open_loop};
 use momart_learning::model::{Crop, Parameters, Policy};
 use momart_learning::train::{
-    EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prepare_cache,
-    sampled_keys, train as run_training,
+    EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prefetch, prepare_cache,
+    sampled_keys, take_batch, train as run_training,
 };
 use rand::SeedableRng as _;
 
@@ -93,7 +93,8 @@ pub fn eval(
     Ok(())
 }
 
-/// Times the loader alone, then whole training steps, for a config's model and data.
+/// Times the loader alone, then whole training steps, then both as `train` runs them, for a
+/// config's model and data.
 pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     let cache = prepare_cache(&config.dataset, &config.data.observations, &mut |note| eprintln!("{note}"))?;
     let policy_config = policy_config(config, &cache)?;
@@ -146,7 +147,25 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
         n * samples as f64 / step
     );
     println!("  fastest step: {:.1} ms, {:.0} samples/s", 1e3 * fastest, samples as f64 / fastest);
-    println!("  both: {:.0} samples/s", n * samples as f64 / (load + step));
+    println!("  both, one after the other: {:.0} samples/s", n * samples as f64 / (load + step));
+    // As `train` runs: each batch prepared on a thread of its own while the step before trains.
+    let t = Instant::now();
+    std::thread::scope(|scope| -> anyhow::Result<()> {
+        let batches = prefetch(scope, steps, || {
+            let batch = sampler.next_batch(&cache, config.data.batch)?;
+            batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)
+        });
+        for _ in 0..steps {
+            let b = take_batch(&batches)?;
+            let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
+            adam.step(&loss.backward()?)?;
+        }
+        Ok(())
+    })?;
+    println!(
+        "  training as `train` runs it (batches prepared a step ahead): {:.0} samples/s",
+        n * samples as f64 / t.elapsed().as_secs_f64()
+    );
     // Inference: one step of a rollout (batch 1), recurrent state carried.
     let batch = sampler.next_batch(&cache, 1)?;
     let inputs = batch_tensors(&policy_config, &batch, Crop::Centre, &Device::Cpu)?.inputs;
