@@ -10,9 +10,12 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use super::cpu_buffers::{CpuFloat, contiguous, matrix, matrix_mut, product, with_slices};
 use candle_core::backend::BackendStorage as _;
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
+use faer::{MatMut, MatRef};
+use rayon::prelude::*;
+
+use super::cpu_buffers::{CpuFloat, contiguous, matrix, matrix_mut, product, with_slices};
 
 /// The recurrence of one layer: `proj` `[batch, steps, 4 hidden]` (the input projection plus both
 /// biases) and `w_hh` `[4 hidden, hidden]` → the hidden states `[batch, steps, hidden]`. The
@@ -43,16 +46,24 @@ impl Sizes {
         if rows != 4 * hidden || gates != rows {
             candle_core::bail!("an LSTM recurrence of {gates} gates with a {rows}x{hidden} weight")
         }
+        if batch == 0 || steps == 0 || hidden == 0 {
+            candle_core::bail!("an LSTM recurrence over {batch} windows of {steps} steps and {hidden} units")
+        }
         Ok(Self { batch, steps, hidden })
     }
 }
 
-/// What the forward pass leaves for the backward one, time-major (`[steps, batch, ...]`).
+/// What the forward pass leaves for the backward one, batch-major (`[batch, steps, ...]`, as
+/// candle holds the input and the output), so that each thread's rows of the batch are one
+/// contiguous block: the rows never meet in the recurrence, so each thread runs every step of
+/// its own.
 struct Tape<T> {
-    /// The gates after their nonlinearities, `[steps, batch, 4 hidden]`.
+    /// The gates after their nonlinearities, `[batch, steps, 4 hidden]`.
     gates: Vec<T>,
     /// Cell states.
     cells: Vec<T>,
+    /// `tanh` of the cell states.
+    tanh_cells: Vec<T>,
     /// Hidden states.
     hidden: Vec<T>,
 }
@@ -69,101 +80,128 @@ fn tanh<T: nalgebra::RealField + Copy>(x: T) -> T {
     T::one() - two / ((two * x).exp() + T::one())
 }
 
+/// Rows of the batch per thread ([`Sizes::of`] refuses empty sizes, so no chunk is empty).
+fn rows_per_thread(s: Sizes) -> usize {
+    s.batch.div_ceil(rayon::current_num_threads()).max(1)
+}
+
+/// Step `t` of `rows` rows of a batch-major `[rows, steps, width]` buffer, as a `rows x width`
+/// matrix.
+fn at_step<T>(data: &[T], rows: usize, s: Sizes, width: usize, t: usize) -> MatRef<'_, T> {
+    MatRef::from_row_major_slice_with_stride(&data[t * width..], rows, width, s.steps * width)
+}
+
+/// [`at_step`], writable. As the transpose of a column-major view: faer 0.24.4's
+/// `from_row_major_slice_with_stride_mut` makes a column-major view with a row-major view's
+/// bounds check (unit row stride), which wrote past the buffer.
+fn at_step_mut<T>(data: &mut [T], rows: usize, s: Sizes, width: usize, t: usize) -> MatMut<'_, T> {
+    MatMut::from_column_major_slice_with_stride_mut(&mut data[t * width..], width, rows, s.steps * width)
+        .transpose_mut()
+}
+
 fn run_forward<T: CpuFloat + nalgebra::RealField>(proj: &[T], w_hh: &[T], s: Sizes) -> Tape<T> {
-    let (b, h) = (s.batch, s.hidden);
-    let g = 4 * h;
-    let mut tape = Tape {
-        gates: vec![T::zero(); s.steps * b * g],
-        cells: vec![T::zero(); s.steps * b * h],
-        hidden: vec![T::zero(); s.steps * b * h],
-    };
-    for t in 0..s.steps {
-        let pre = &mut tape.gates[t * b * g..(t + 1) * b * g];
-        for (n, row) in pre.chunks_exact_mut(g).enumerate() {
-            row.copy_from_slice(&proj[(n * s.steps + t) * g..(n * s.steps + t + 1) * g]);
-        }
-        if t > 0 {
-            // pre [b, g] += h_{t-1} [b, h] x w_hh^T [h, g].
-            let previous = matrix(&tape.hidden[(t - 1) * b * h..t * b * h], b, h);
-            product(matrix_mut(pre, b, g), true, previous, matrix(w_hh, g, h).transpose());
-        }
-        for n in 0..b {
-            let row = &mut pre[n * g..(n + 1) * g];
-            let at = (t * b + n) * h;
-            for j in 0..h {
-                let (i, f, c, o) =
-                    (sigmoid(row[j]), sigmoid(row[h + j]), tanh(row[2 * h + j]), sigmoid(row[3 * h + j]));
-                (row[j], row[h + j], row[2 * h + j], row[3 * h + j]) = (i, f, c, o);
-                let previous = if t > 0 { tape.cells[at - b * h + j] } else { T::zero() };
-                let cell = f * previous + i * c;
-                tape.cells[at + j] = cell;
-                tape.hidden[at + j] = o * tanh(cell);
+    let (h, g) = (s.hidden, 4 * s.hidden);
+    let zeros = || vec![T::zero(); s.batch * s.steps * h];
+    let mut tape = Tape { gates: proj.to_vec(), cells: zeros(), tanh_cells: zeros(), hidden: zeros() };
+    let rows = rows_per_thread(s);
+    let Tape { gates, cells, tanh_cells, hidden } = &mut tape;
+    let chunks = gates.par_chunks_mut(rows * s.steps * g).zip(cells.par_chunks_mut(rows * s.steps * h));
+    let chunks =
+        chunks.zip(tanh_cells.par_chunks_mut(rows * s.steps * h)).zip(hidden.par_chunks_mut(rows * s.steps * h));
+    chunks.for_each(|(((gates, cells), tanh_cells), hidden)| {
+        let n_rows = cells.len() / (s.steps * h);
+        for t in 0..s.steps {
+            if t > 0 {
+                // gates_t [rows, g] += h_{t-1} [rows, h] x w_hh^T [h, g].
+                let previous = at_step(hidden, n_rows, s, h, t - 1);
+                product(at_step_mut(gates, n_rows, s, g, t), true, previous, matrix(w_hh, g, h).transpose());
+            }
+            for n in 0..n_rows {
+                let row = &mut gates[(n * s.steps + t) * g..][..g];
+                let at = (n * s.steps + t) * h;
+                for j in 0..h {
+                    let (i, f, c, o) =
+                        (sigmoid(row[j]), sigmoid(row[h + j]), tanh(row[2 * h + j]), sigmoid(row[3 * h + j]));
+                    (row[j], row[h + j], row[2 * h + j], row[3 * h + j]) = (i, f, c, o);
+                    let previous = if t > 0 { cells[at - h + j] } else { T::zero() };
+                    let cell = f * previous + i * c;
+                    cells[at + j] = cell;
+                    tanh_cells[at + j] = tanh(cell);
+                    hidden[at + j] = o * tanh_cells[at + j];
+                }
             }
         }
-    }
+    });
     tape
 }
 
-/// Time-major `[steps, batch, width]` → batch-major `[batch, steps, width]`.
-fn batch_major<T: WithDType>(data: &[T], s: Sizes, width: usize) -> Vec<T> {
-    let mut out = vec![T::zero(); data.len()];
-    for t in 0..s.steps {
-        for n in 0..s.batch {
-            let from = (t * s.batch + n) * width;
-            let to = (n * s.steps + t) * width;
-            out[to..to + width].copy_from_slice(&data[from..from + width]);
-        }
-    }
-    out
-}
-
-/// The gradients of `proj` and `w_hh` given the hidden states', `grad` `[batch, steps, hidden]`,
-/// from the forward pass's `tape`.
+/// The gradients of `proj` (`[batch, steps, 4 hidden]`) and `w_hh` given the hidden states',
+/// `grad` `[batch, steps, hidden]`, from the forward pass's `tape`.
 fn run_backward<T: CpuFloat + nalgebra::RealField>(
     tape: &Tape<T>,
     w_hh: &[T],
     grad: &[T],
     s: Sizes,
 ) -> (Vec<T>, Vec<T>) {
-    let (b, h) = (s.batch, s.hidden);
-    let g = 4 * h;
-    let mut d_gates = vec![T::zero(); s.steps * b * g];
-    let mut dh_next = vec![T::zero(); b * h];
-    let mut dc_next = vec![T::zero(); b * h];
+    let (h, g) = (s.hidden, 4 * s.hidden);
     let one = T::one();
-    for t in (0..s.steps).rev() {
-        for n in 0..b {
-            let row = &tape.gates[(t * b + n) * g..(t * b + n + 1) * g];
-            let d_row = &mut d_gates[(t * b + n) * g..(t * b + n + 1) * g];
-            let at = (t * b + n) * h;
-            for j in 0..h {
-                let (i, f, c, o) = (row[j], row[h + j], row[2 * h + j], row[3 * h + j]);
-                let dh = grad[(n * s.steps + t) * h + j] + dh_next[n * h + j];
-                let tanh_cell = tanh(tape.cells[at + j]);
-                let dc = dh * o * (one - tanh_cell * tanh_cell) + dc_next[n * h + j];
-                let previous = if t > 0 { tape.cells[at - b * h + j] } else { T::zero() };
-                d_row[j] = dc * c * i * (one - i);
-                d_row[h + j] = dc * previous * f * (one - f);
-                d_row[2 * h + j] = dc * i * (one - c * c);
-                d_row[3 * h + j] = dh * tanh_cell * o * (one - o);
-                dc_next[n * h + j] = dc * f;
+    let rows = rows_per_thread(s);
+    let mut d_gates = vec![T::zero(); s.batch * s.steps * g];
+    let dw_hh = d_gates
+        .par_chunks_mut(rows * s.steps * g)
+        .enumerate()
+        .map(|(k, d_gates)| {
+            let n_rows = d_gates.len() / (s.steps * g);
+            let first = k * rows * s.steps;
+            let (state, gates) = (first * h..(first + n_rows * s.steps) * h, first * g..(first + n_rows * s.steps) * g);
+            let (grad, cells, tanh_cells) =
+                (&grad[state.clone()], &tape.cells[state.clone()], &tape.tanh_cells[state.clone()]);
+            let (gate_values, hidden) = (&tape.gates[gates], &tape.hidden[state]);
+            let mut dh_next = vec![T::zero(); n_rows * h];
+            let mut dc_next = vec![T::zero(); n_rows * h];
+            for t in (0..s.steps).rev() {
+                for n in 0..n_rows {
+                    let row = &gate_values[(n * s.steps + t) * g..][..g];
+                    let d_row = &mut d_gates[(n * s.steps + t) * g..][..g];
+                    let at = (n * s.steps + t) * h;
+                    for j in 0..h {
+                        let (i, f, c, o) = (row[j], row[h + j], row[2 * h + j], row[3 * h + j]);
+                        let dh = grad[at + j] + dh_next[n * h + j];
+                        let tanh_cell = tanh_cells[at + j];
+                        let dc = dh * o * (one - tanh_cell * tanh_cell) + dc_next[n * h + j];
+                        let previous = if t > 0 { cells[at - h + j] } else { T::zero() };
+                        d_row[j] = dc * c * i * (one - i);
+                        d_row[h + j] = dc * previous * f * (one - f);
+                        d_row[2 * h + j] = dc * i * (one - c * c);
+                        d_row[3 * h + j] = dh * tanh_cell * o * (one - o);
+                        dc_next[n * h + j] = dc * f;
+                    }
+                }
+                if t > 0 {
+                    // dh_next [rows, h] = d_gates_t [rows, g] x w_hh [g, h].
+                    let d_t = at_step(d_gates, n_rows, s, g, t);
+                    product(matrix_mut(&mut dh_next, n_rows, h), false, d_t, matrix(w_hh, g, h));
+                }
             }
-        }
-        if t > 0 {
-            // dh_next [b, h] = d_gates_t [b, g] x w_hh [g, h].
-            let d_t = &d_gates[t * b * g..(t + 1) * b * g];
-            product(matrix_mut(&mut dh_next, b, h), false, matrix(d_t, b, g), matrix(w_hh, g, h));
-        }
-    }
-    // dw_hh [g, h] = sum over t >= 1 of d_gates_t^T x h_{t-1}: one product over every step.
-    let mut dw_hh = vec![T::zero(); g * h];
-    let rows = s.steps.saturating_sub(1) * b;
-    if rows > 0 {
-        let d_gates = matrix(&d_gates[b * g..], rows, g);
-        let previous = matrix(&tape.hidden[..rows * h], rows, h);
-        product(matrix_mut(&mut dw_hh, g, h), false, d_gates.transpose(), previous);
-    }
-    (batch_major(&d_gates, s, g), dw_hh)
+            // These rows' part of dw_hh [g, h]: the sum over t >= 1 of d_gates_t^T x h_{t-1}, as
+            // one product over the rows' steps gathered into contiguous matrices.
+            let pairs = n_rows * s.steps.saturating_sub(1);
+            let (mut d_later, mut h_earlier) = (Vec::with_capacity(pairs * g), Vec::with_capacity(pairs * h));
+            for n in 0..n_rows {
+                d_later.extend_from_slice(&d_gates[(n * s.steps + 1) * g..(n + 1) * s.steps * g]);
+                h_earlier.extend_from_slice(&hidden[n * s.steps * h..((n + 1) * s.steps - 1) * h]);
+            }
+            let mut dw_hh = vec![T::zero(); g * h];
+            let (d_later, h_earlier) = (matrix(&d_later, pairs, g), matrix(&h_earlier, pairs, h));
+            product(matrix_mut(&mut dw_hh, g, h), false, d_later.transpose(), h_earlier);
+            dw_hh
+        })
+        .reduce_with(|mut a, b| {
+            a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+            a
+        })
+        .unwrap_or_else(|| vec![T::zero(); g * h]);
+    (d_gates, dw_hh)
 }
 
 impl CustomOp2 for LstmRecurrence {
@@ -177,13 +215,13 @@ impl CustomOp2 for LstmRecurrence {
         let out = match (s1, s2) {
             (CpuStorage::F32(p), CpuStorage::F32(w)) => {
                 let tape = run_forward(contiguous(p, l1)?, contiguous(w, l2)?, s);
-                let out = CpuStorage::F32(batch_major(&tape.hidden, s, s.hidden));
+                let out = CpuStorage::F32(tape.hidden.clone());
                 *lock(&self.tape) = Some(AnyTape::F32(tape));
                 out
             }
             (CpuStorage::F64(p), CpuStorage::F64(w)) => {
                 let tape = run_forward(contiguous(p, l1)?, contiguous(w, l2)?, s);
-                let out = CpuStorage::F64(batch_major(&tape.hidden, s, s.hidden));
+                let out = CpuStorage::F64(tape.hidden.clone());
                 *lock(&self.tape) = Some(AnyTape::F64(tape));
                 out
             }
