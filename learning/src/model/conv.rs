@@ -636,8 +636,7 @@ impl CustomOp3 for Conv2dOp {
         if let Some(kept) = kept {
             recycle(kept);
         }
-        let grads = grads?;
-        let (dx, dw, db) = grads;
+        let (dx, dw, db) = grads?;
         Ok((dx, Some(dw.reshape(weight.shape())?), Some(db.reshape(bias.shape())?)))
     }
 }

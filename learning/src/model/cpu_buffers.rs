@@ -93,9 +93,9 @@ pub(crate) fn matrix_mut<T>(data: &mut [T], rows: usize, cols: usize) -> MatMut<
 }
 
 /// `out = a b`, or `out += a b` when `accumulate`: faer's product, on one thread (the convolution
-/// runs one per rayon task; the LSTM's are too small to split). Why faer: it reads operands of any strides at full speed, where
-/// matrixmultiply (nalgebra's) packs an operand contiguous along the summed dimension one value
-/// at a time; on the Winograd form's products it measured 1.1-1.6x faster.
+/// and the LSTM run one per rayon task). Why faer: it reads operands of any strides at full
+/// speed, where matrixmultiply (nalgebra's) packs an operand contiguous along the summed
+/// dimension one value at a time; on the Winograd form's products it measured 1.1-1.6x faster.
 pub(crate) fn product<T: CpuFloat>(out: MatMut<'_, T>, accumulate: bool, a: MatRef<'_, T>, b: MatRef<'_, T>) {
     let accum = if accumulate { Accum::Add } else { Accum::Replace };
     faer::linalg::matmul::matmul(out, accum, a, b, T::from_f64(1.0), Par::Seq);

@@ -93,7 +93,7 @@ fn at_step<T>(data: &[T], rows: usize, s: Sizes, width: usize, t: usize) -> MatR
 
 /// [`at_step`], writable. As the transpose of a column-major view: faer 0.24.4's
 /// `from_row_major_slice_with_stride_mut` makes a column-major view with a row-major view's
-/// bounds check (unit row stride), which wrote past the buffer.
+/// bounds check (unit row stride), which wrote past the buffer (faer-rs pull request #267, open).
 fn at_step_mut<T>(data: &mut [T], rows: usize, s: Sizes, width: usize, t: usize) -> MatMut<'_, T> {
     MatMut::from_column_major_slice_with_stride_mut(&mut data[t * width..], width, rows, s.steps * width)
         .transpose_mut()

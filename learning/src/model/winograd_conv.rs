@@ -17,7 +17,9 @@
 //!
 //! Channels-last, every value of a transform is a whole vector of a pixel's channels, so the
 //! transforms are contiguous vector arithmetic (channels-first they were scalar code over short
-//! rows of tiles) and the products read their operands as stored.
+//! rows of tiles) and the products read their operands as stored. The transforms read each
+//! image from a zero-padded copy per thread, where a polyphase pixel's two column phases are one
+//! contiguous run, so no value tests the image's border.
 
 use candle_core::WithDType;
 use rayon::prelude::*;
@@ -59,8 +61,9 @@ pub(crate) fn applies(g: &ConvGeometry, d: &Dims, images: usize) -> bool {
 }
 
 // Layouts, all row-major with a tile's channels innermost: V and dV `[16][tiles][4c]`, M and dM
-// `[16][tiles][o]` (one matrix per `xi`, a row per tile), U and dU `[16][4c][o]` (the weights). The polyphase channel `(p, q, c)` is `(2p + q) * c_in + c`, so
-// that each phase of a tile is one contiguous vector of the input's channels. Tile `(ty, tx)` of
+// `[16][tiles][o]` (one matrix per `xi`, a row per tile), U and dU `[16][4c][o]` (the weights).
+// The polyphase channel `(p, q, c)` is `(2p + q) * c_in + c`, so that each phase of a tile is one
+// contiguous vector of the input's channels, and the two phases of a row parity one run of 2c. Tile `(ty, tx)` of
 // the group's `i`-th image is row `(i * tiles.0 + ty) * tiles.1 + tx`. A tile's transformed values
 // are indexed `xi = 4 * row + column`.
 
@@ -127,11 +130,9 @@ fn lanes3<T: Copy>(out: &mut [T], a: &[T], b: &[T], c: &[T], f: impl Fn(T, T, T)
     }
 }
 
-/// `out += f(a, b)` element-wise.
-fn add_lanes<T: WithDType>(out: &mut [T], a: &[T], b: &[T], f: impl Fn(T, T) -> T) {
-    for ((o, &a), &b) in out.iter_mut().zip(a).zip(b) {
-        *o += f(a, b);
-    }
+/// `out += a` element-wise.
+fn add_lanes<T: WithDType>(out: &mut [T], a: &[T]) {
+    out.iter_mut().zip(a).for_each(|(o, &a)| *o += a);
 }
 
 /// `out += f(a, b, c)` element-wise.
@@ -237,10 +238,10 @@ fn run_start(t: &Tiling, d: &Dims, (ty, tx): (usize, usize), p: usize, (u, v): (
     ((2 * (TILE * ty + u) + p) * padded_size(t).1 + 2 * (TILE * tx + v)) * d.channels
 }
 
-/// V `[16][tiles][4c]` of a group of channels-last images (missing images' rows zero). `B^T d B` of every 4x4 polyphase tile `d`, with
-/// `B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 -1 0 1]`: along y, then along x, two phases (a run of
-/// `2c` values) at a time. `scratch`: 32 vectors of channels; `padded`: [`padded_len`] values,
-/// zero.
+/// V `[16][tiles][4c]` of a group of channels-last images (missing images' rows zero):
+/// `B^T d B` of every 4x4 polyphase tile `d`, with `B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 -1 0 1]`,
+/// along y, then along x, two phases (a run of `2c` values) at a time. `scratch`: 32 vectors of
+/// channels; `padded`: [`padded_len`] values, zero.
 fn transformed_inputs<T: WithDType>(
     images: &[T],
     v: &mut [T],
@@ -498,10 +499,10 @@ fn input_gradients<T: WithDType>(
                     let at = |r: usize| &f[(4 * r + vv) * run..(4 * r + vv + 1) * run];
                     let (f0, f1, f2, f3) = (at(0), at(1), at(2), at(3));
                     let start = |u: usize| run_start(t, d, tile, p, (u, vv));
-                    add_lanes(&mut padded[start(0)..][..run], f0, f0, |a, _| a);
+                    add_lanes(&mut padded[start(0)..][..run], f0);
                     add_lanes3(&mut padded[start(1)..][..run], f1, f2, f3, |b, c, d| b - c - d);
                     add_lanes3(&mut padded[start(2)..][..run], f0, f1, f2, |a, b, c| b + c - a);
-                    add_lanes(&mut padded[start(3)..][..run], f3, f3, |a, _| a);
+                    add_lanes(&mut padded[start(3)..][..run], f3);
                 }
             }
         }
