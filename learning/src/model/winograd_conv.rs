@@ -149,11 +149,13 @@ fn transformed_weights<T: WithDType>(weight: &[T], d: &Dims) -> Vec<T> {
     let half = T::from_f64(0.5);
     let spread = |v: [T; 2]| [v[0], (v[0] + v[1]) * half, (v[0] - v[1]) * half, v[1]];
     let mut u = vec![T::zero(); XI * o * cp];
-    for (oc, w) in weight.chunks_exact(c_in * 16).enumerate() {
-        for (c, k) in w.chunks_exact(16).enumerate() {
-            for phase in 0..4 {
-                let (p, q) = (phase / 2, phase % 2);
-                let channel = phase * c_in + c;
+    // Output channels innermost, so that each of the 16 rows written is written in order (with
+    // the channels outermost, every value was a store to another cache line: 5% of layer 3).
+    for c in 0..c_in {
+        for phase in 0..4 {
+            let (p, q) = (phase / 2, phase % 2);
+            let channel = phase * c_in + c;
+            for (oc, k) in weight.chunks_exact(16).skip(c).step_by(c_in).enumerate() {
                 let rows = [[k[p * 4 + q], k[p * 4 + 2 + q]], [k[(2 + p) * 4 + q], k[(2 + p) * 4 + 2 + q]]].map(spread);
                 for (j, (&top, &bottom)) in rows[0].iter().zip(&rows[1]).enumerate() {
                     for (i, value) in spread([top, bottom]).into_iter().enumerate() {
@@ -174,10 +176,12 @@ fn weight_gradient<T: WithDType>(du: &[T], d: &Dims) -> Vec<T> {
     let half = T::from_f64(0.5);
     let gather = |v: [T; 4]| [v[0] + (v[1] + v[2]) * half, (v[1] - v[2]) * half + v[3]];
     let mut dw = vec![T::zero(); o * c_in * 16];
-    for (oc, k) in dw.chunks_exact_mut(c_in * 16).enumerate() {
-        for (c, k) in k.chunks_exact_mut(16).enumerate() {
-            for phase in 0..4 {
-                let (p, q) = (phase / 2, phase % 2);
+    // Output channels innermost, as in `transformed_weights`: dU's rows read in order, and an
+    // input channel's kernels (one cache line each) stay in cache across the four phases.
+    for c in 0..c_in {
+        for phase in 0..4 {
+            let (p, q) = (phase / 2, phase % 2);
+            for (oc, k) in dw.chunks_exact_mut(16).skip(c).step_by(c_in).enumerate() {
                 let at = |xi: usize| du[(xi * cp + phase * c_in + c) * o + oc];
                 let rows: [[T; 2]; 4] = std::array::from_fn(|i| gather(std::array::from_fn(|j| at(4 * i + j))));
                 for b in 0..2 {
