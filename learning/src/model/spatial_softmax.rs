@@ -7,10 +7,10 @@
 //! buffer, a tenth of a training step. The gradient has a short closed form: for attention `a`
 //! and grid `x`, `d out_x / d m_i = a_i (x_i - out_x)`.
 
-use candle_core::backend::BackendStorage as _;
-use candle_core::{CpuStorage, CustomOp1, D, DType, Layout, Result, Shape, Tensor, WithDType};
 use std::sync::{Mutex, MutexGuard};
 
+use candle_core::backend::BackendStorage as _;
+use candle_core::{CpuStorage, CustomOp1, D, DType, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 use super::cpu_buffers::{contiguous, with_slices};
