@@ -645,4 +645,39 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn the_f32_form_stays_within_1e_5_of_the_exact_convolution() {
+        // The second layer's shape at a quarter of its channels, inputs non-negative as after a
+        // ReLU: the transforms' roundings in f32 against im2col in f64.
+        let (n, c, o, (h, w)) = (8, 16, 16, (42, 56));
+        let g = ConvGeometry::square(4, 2, 1);
+        let output = g.output((h, w)).expect("fits");
+        let ours = Dims { channels: c, input: (h, w), output, out_channels: o, input_order: Last, output_order: Last };
+        let reference = Dims { input_order: First, output_order: First, ..ours };
+        let x: Vec<f64> = values(n * c * h * w, 1).iter().map(|v| v.abs()).collect();
+        let weight: Vec<f64> = values(o * c * 16, 2).iter().map(|v| 0.1 * v).collect();
+        let bias = values(o, 3);
+        let grad = values(n * o * output.0 * output.1, 4);
+        let to_f32 = |v: &[f64]| v.iter().map(|&v| v as f32).collect::<Vec<_>>();
+        let x_last = to_f32(&reordered(&x, n, c, (h, w), Last));
+        let (y, _) = forward(&x_last, &to_f32(&weight), &to_f32(&bias), false, false, &g, &ours);
+        let grads = backward(&x_last, &to_f32(&weight), &to_f32(&grad), None, None, true, &g, &ours);
+        let exact_y = conv::forward_im2col(&x, &weight, &bias, false, &g, &reference);
+        let exact =
+            conv::backward_im2col(&x, &weight, &reordered(&grad, n, o, output, First), None, true, &g, &reference);
+        let first = |v: &[f32], channels, size| {
+            let v: Vec<f64> = v.iter().map(|&v| f64::from(v)).collect();
+            reordered(&v, n, channels, size, First)
+        };
+        let relative = |ours: &[f64], exact: &[f64], what: &str| {
+            let scale = exact.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let error = ours.iter().zip(exact).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(error < 1e-5 * scale, "{what}: error {error:e} of {scale:e}");
+        };
+        relative(&first(&y, o, output), &exact_y, "forward");
+        relative(&first(grads.x.as_ref().expect("dx"), c, (h, w)), exact.x.as_ref().expect("dx"), "dx");
+        let dw: Vec<f64> = grads.weight.iter().map(|&v| f64::from(v)).collect();
+        relative(&dw, &exact.weight, "dW");
+    }
 }
