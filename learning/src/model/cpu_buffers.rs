@@ -1,7 +1,7 @@
 //! The custom CPU ops' plumbing (the convolution, the LSTM recurrence, the spatial softmax): a
 //! candle tensor read as a contiguous slice, and row-major buffers multiplied as faer matrices.
 
-use std::sync::Mutex;
+use std::sync::{Mutex, MutexGuard};
 
 use candle_core::{CpuStorage, Layout, Result, Storage, Tensor, WithDType};
 use faer::{Accum, MatMut, MatRef, Par};
@@ -79,6 +79,13 @@ pub(crate) fn recycle(storage: CpuStorage) {
         CpuStorage::F64(buffer) => f64::pool().give(buffer),
         _ => {}
     }
+}
+
+/// The slot in which a custom op keeps what its forward leaves for its backward. A panic while
+/// holding it leaves the slot whole or empty (each op sets it in one assignment), so a poisoned
+/// lock is taken as it is.
+pub(crate) fn lock_slot<T>(slot: &Mutex<T>) -> MutexGuard<'_, T> {
+    slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// A row-major `[rows, cols]` buffer as a `rows x cols` matrix (its `.transpose()` reads it as the

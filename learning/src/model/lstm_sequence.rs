@@ -8,14 +8,14 @@
 //! recurrence is this node: its weight gradient is one product over all steps. PyTorch's gate
 //! order (input, forget, cell, output) and layout (`weight_hh` `[4 hidden, hidden]`).
 
-use std::sync::{Mutex, MutexGuard};
+use std::sync::Mutex;
 
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use faer::{MatMut, MatRef};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{CpuFloat, contiguous, matrix, matrix_mut, product, with_slices};
+use super::cpu_buffers::{CpuFloat, contiguous, lock_slot, matrix, matrix_mut, product, with_slices};
 
 /// The recurrence of one layer: `proj` `[batch, steps, 4 hidden]` (the input projection plus both
 /// biases) and `w_hh` `[4 hidden, hidden]` → the hidden states `[batch, steps, hidden]`. The
@@ -216,13 +216,13 @@ impl CustomOp2 for LstmRecurrence {
             (CpuStorage::F32(p), CpuStorage::F32(w)) => {
                 let tape = run_forward(contiguous(p, l1)?, contiguous(w, l2)?, s);
                 let out = CpuStorage::F32(tape.hidden.clone());
-                *lock(&self.tape) = Some(AnyTape::F32(tape));
+                *lock_slot(&self.tape) = Some(AnyTape::F32(tape));
                 out
             }
             (CpuStorage::F64(p), CpuStorage::F64(w)) => {
                 let tape = run_forward(contiguous(p, l1)?, contiguous(w, l2)?, s);
                 let out = CpuStorage::F64(tape.hidden.clone());
-                *lock(&self.tape) = Some(AnyTape::F64(tape));
+                *lock_slot(&self.tape) = Some(AnyTape::F64(tape));
                 out
             }
             _ => candle_core::bail!("the LSTM recurrence supports f32 and f64, not {:?}", s1.dtype()),
@@ -237,7 +237,7 @@ impl CustomOp2 for LstmRecurrence {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let tape = lock(&self.tape);
+        let tape = lock_slot(&self.tape);
         let (d_proj, d_w) = match (proj.dtype(), tape.as_ref()) {
             (DType::F32, Some(AnyTape::F32(tape))) => gradients(tape, proj, w_hh, grad)?,
             (DType::F64, Some(AnyTape::F64(tape))) => gradients(tape, proj, w_hh, grad)?,
@@ -245,11 +245,6 @@ impl CustomOp2 for LstmRecurrence {
         };
         Ok((Some(d_proj), Some(d_w)))
     }
-}
-
-fn lock(tape: &Mutex<Option<AnyTape>>) -> MutexGuard<'_, Option<AnyTape>> {
-    // A panic while holding the lock leaves the tape whole or absent (set in one assignment).
-    tape.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// The gradients of `proj` and `w_hh`, from the forward pass's `tape`.

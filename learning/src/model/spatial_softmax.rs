@@ -7,13 +7,13 @@
 //! buffer, a tenth of a training step. The gradient has a short closed form: for attention `a`
 //! and grid `x`, `d out_x / d m_i = a_i (x_i - out_x)`.
 
-use std::sync::{Mutex, MutexGuard};
+use std::sync::Mutex;
 
 use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp1, D, DType, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{contiguous, with_slices};
+use super::cpu_buffers::{contiguous, lock_slot, with_slices};
 
 /// The expected (x, y) of each channel's softmax over the image, on a [-1, 1] grid:
 /// `[batch, k, h, w]` → `[batch, 2k]` (x then y per keypoint).
@@ -169,12 +169,12 @@ impl CustomOp1 for SpatialSoftmaxOp {
             CpuStorage::F64(maps) => stored(forward(contiguous(maps, layout)?, (h, w), self.keep)),
             other => candle_core::bail!("the spatial softmax supports f32 and f64, not {:?}", other.dtype()),
         };
-        *lock(&self.attention) = kept;
+        *lock_slot(&self.attention) = kept;
         Ok((out, Shape::from((b, k, 2))))
     }
 
     fn bwd(&self, maps: &Tensor, points: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let kept = lock(&self.attention).take();
+        let kept = lock_slot(&self.attention).take();
         let dm = match (maps.dtype(), kept) {
             (DType::F32, Some(CpuStorage::F32(kept))) => gradient(Some(kept), maps, points, grad)?,
             (DType::F32, _) => gradient::<f32>(None, maps, points, grad)?,
@@ -184,11 +184,6 @@ impl CustomOp1 for SpatialSoftmaxOp {
         };
         Ok(Some(dm))
     }
-}
-
-fn lock(slot: &Mutex<Option<CpuStorage>>) -> MutexGuard<'_, Option<CpuStorage>> {
-    // A panic while holding the lock leaves the slot whole or empty (set in one assignment).
-    slot.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 #[cfg(test)]

@@ -63,9 +63,9 @@ pub(crate) fn applies(g: &ConvGeometry, d: &Dims, images: usize) -> bool {
 // Layouts, all row-major with a tile's channels innermost: V and dV `[16][tiles][4c]`, M and dM
 // `[16][tiles][o]` (one matrix per `xi`, a row per tile), U and dU `[16][4c][o]` (the weights).
 // The polyphase channel `(p, q, c)` is `(2p + q) * c_in + c`, so that each phase of a tile is one
-// contiguous vector of the input's channels, and the two phases of a row parity one run of 2c. Tile `(ty, tx)` of
-// the group's `i`-th image is row `(i * tiles.0 + ty) * tiles.1 + tx`. A tile's transformed values
-// are indexed `xi = 4 * row + column`.
+// contiguous vector of the input's channels, and the two phases of a row parity one run of 2c.
+// Tile `(ty, tx)` of the group's `i`-th image is row `(i * tiles.0 + ty) * tiles.1 + tx`. A tile's
+// transformed values are indexed `xi = 4 * row + column`.
 
 /// The sizes of one call, in tiles.
 #[derive(Clone, Copy, Debug)]
