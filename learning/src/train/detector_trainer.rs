@@ -17,6 +17,7 @@ use super::checkpoint::{
     DetectorCheckpointInfo, best_dir, checkpoint_dir, epoch_dir, load_detector, read_detector_info, save_checkpoint,
 };
 use super::detector_config::DetectorTrainConfig;
+use super::on_rayon_worker::on_rayon_worker;
 use super::plots::write_detector_plots;
 use super::run_folder::{EpochRecord, RunStart, begin_epochs, epoch_bar, epoch_seed, start_run};
 use super::trainer::{TrainProgress, prepare_cache};
@@ -193,25 +194,32 @@ pub fn train_detector(
         let bar = epoch_bar(show_bar, config.optim.steps_per_epoch, epoch, config.optim.epochs)?;
         let epoch_start = Instant::now();
         let (mut loss_sum, mut reconstruction_sum, mut kl_sum) = (0.0, 0.0, 0.0);
-        for step in 0..config.optim.steps_per_epoch {
-            let pairs = train_pairs.next_batch(&cache, batch)?;
-            let (states, goals) = pair_tensors(&detector_config, &pairs, &device)?;
-            let noise = standard_normal(&mut noise_rng, (batch, latent), &device)?;
-            let loss = detector.loss(&states, &goals, &noise)?;
-            adam.step(&loss.total.backward()?)?;
-            let value = f64::from(loss.total.to_scalar::<f32>()?);
-            anyhow::ensure!(value.is_finite(), "the loss is {value} at epoch {epoch}, step {step}: training diverged");
-            loss_sum += value;
-            reconstruction_sum += f64::from(loss.reconstruction.to_scalar::<f32>()?);
-            kl_sum += f64::from(loss.kl.to_scalar::<f32>()?);
-            bar.inc(1);
-            let done = (step + 1) as f64;
-            bar.set_message(format!(
-                "reconstruction {:.4}, {:.0} pairs/s",
-                reconstruction_sum / done,
-                done * batch as f64 / epoch_start.elapsed().as_secs_f64()
-            ));
-        }
+        // The steps on a worker of rayon's pool (`on_rayon_worker`'s why).
+        on_rayon_worker(|| -> anyhow::Result<()> {
+            for step in 0..config.optim.steps_per_epoch {
+                let pairs = train_pairs.next_batch(&cache, batch)?;
+                let (states, goals) = pair_tensors(&detector_config, &pairs, &device)?;
+                let noise = standard_normal(&mut noise_rng, (batch, latent), &device)?;
+                let loss = detector.loss(&states, &goals, &noise)?;
+                adam.step(&loss.total.backward()?)?;
+                let value = f64::from(loss.total.to_scalar::<f32>()?);
+                anyhow::ensure!(
+                    value.is_finite(),
+                    "the loss is {value} at epoch {epoch}, step {step}: training diverged"
+                );
+                loss_sum += value;
+                reconstruction_sum += f64::from(loss.reconstruction.to_scalar::<f32>()?);
+                kl_sum += f64::from(loss.kl.to_scalar::<f32>()?);
+                bar.inc(1);
+                let done = (step + 1) as f64;
+                bar.set_message(format!(
+                    "reconstruction {:.4}, {:.0} pairs/s",
+                    reconstruction_sum / done,
+                    done * batch as f64 / epoch_start.elapsed().as_secs_f64()
+                ));
+            }
+            Ok(())
+        })?;
         bar.finish_and_clear();
         let train_s = epoch_start.elapsed().as_secs_f64();
         let steps = config.optim.steps_per_epoch as f64;

@@ -6,6 +6,7 @@ mod batch_prefetch;
 mod checkpoint;
 mod detector_config;
 mod detector_trainer;
+mod on_rayon_worker;
 mod plots;
 mod run_folder;
 mod train_config;
@@ -23,6 +24,7 @@ pub use detector_trainer::{
     DetectorEpochMetrics, DetectorSummary, collapse_warning, detector_config, open_detector, pair_tensors, quantile,
     train_detector,
 };
+pub use on_rayon_worker::on_rayon_worker;
 pub use plots::{write_plots, write_signal_plot};
 pub use run_folder::epoch_seed;
 pub use train_config::{

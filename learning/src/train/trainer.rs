@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::adam::Adam;
 use super::batch_prefetch::{prefetch, take_batch};
 use super::checkpoint::{CheckpointInfo, TRAINED_WEIGHTS, best_dir, epoch_dir, load_policy, save_checkpoint};
+use super::on_rayon_worker::on_rayon_worker;
 use super::plots::write_plots;
 use super::run_folder::{EpochRecord, RunStart, begin_epochs, epoch_bar, epoch_seed, start_run};
 use super::train_config::TrainConfig;
@@ -358,38 +359,40 @@ pub fn train(config: &TrainConfig, resume: bool, progress: TrainProgress<'_>) ->
         adam.set_lr(config.optim.lr_at(epoch));
         let bar = epoch_bar(show_bar, config.optim.steps_per_epoch, epoch, config.optim.epochs)?;
         let (mut load_s, mut step_s, mut loss_sum) = (0.0, 0.0, 0.0);
-        std::thread::scope(|scope| -> anyhow::Result<()> {
-            let batches = prefetch(scope, config.optim.steps_per_epoch, || {
-                let batch = train_sampler.next_batch(&cache, config.data.batch)?;
-                batch_tensors(&policy_config, &batch, Crop::Random(&mut crop_rng), &device)
-            });
-            for step in 0..config.optim.steps_per_epoch {
-                let t0 = Instant::now();
-                let b = take_batch(&batches)?;
-                let t1 = Instant::now();
-                let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
-                let grads = loss.backward()?;
-                adam.step(&grads)?;
-                if let Some(average) = &average {
-                    average.update(adam.steps())?;
+        on_rayon_worker(|| {
+            std::thread::scope(|scope| -> anyhow::Result<()> {
+                let batches = prefetch(scope, config.optim.steps_per_epoch, || {
+                    let batch = train_sampler.next_batch(&cache, config.data.batch)?;
+                    batch_tensors(&policy_config, &batch, Crop::Random(&mut crop_rng), &device)
+                });
+                for step in 0..config.optim.steps_per_epoch {
+                    let t0 = Instant::now();
+                    let b = take_batch(&batches)?;
+                    let t1 = Instant::now();
+                    let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
+                    let grads = loss.backward()?;
+                    adam.step(&grads)?;
+                    if let Some(average) = &average {
+                        average.update(adam.steps())?;
+                    }
+                    let value = f64::from(loss.to_scalar::<f32>()?);
+                    anyhow::ensure!(
+                        value.is_finite(),
+                        "the loss is {value} at epoch {epoch}, step {step}: training diverged"
+                    );
+                    loss_sum += value;
+                    load_s += (t1 - t0).as_secs_f64();
+                    step_s += t1.elapsed().as_secs_f64();
+                    bar.inc(1);
+                    let done = (step + 1) as f64;
+                    bar.set_message(format!(
+                        "loss {:.3}, {:.0} samples/s",
+                        loss_sum / done,
+                        done * samples_per_step as f64 / (load_s + step_s)
+                    ));
                 }
-                let value = f64::from(loss.to_scalar::<f32>()?);
-                anyhow::ensure!(
-                    value.is_finite(),
-                    "the loss is {value} at epoch {epoch}, step {step}: training diverged"
-                );
-                loss_sum += value;
-                load_s += (t1 - t0).as_secs_f64();
-                step_s += t1.elapsed().as_secs_f64();
-                bar.inc(1);
-                let done = (step + 1) as f64;
-                bar.set_message(format!(
-                    "loss {:.3}, {:.0} samples/s",
-                    loss_sum / done,
-                    done * samples_per_step as f64 / (load_s + step_s)
-                ));
-            }
-            Ok(())
+                Ok(())
+            })
         })?;
         bar.finish_and_clear();
         let valid_loss = match &mut valid_sampler {

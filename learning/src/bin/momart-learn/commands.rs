@@ -8,8 +8,8 @@ use momart_learning::data::{SequenceSampler, split_by_episode};
 use momart_learning::eval::{RolloutSettings, default_jobs, evaluate, score_open_loop};
 use momart_learning::model::{Crop, Parameters, Policy};
 use momart_learning::train::{
-    EpochMetrics, TrainConfig, TrainProgress, batch_tensors, open_checkpoint, policy_config, prefetch, prepare_cache,
-    sampled_keys, take_batch, train as run_training,
+    EpochMetrics, TrainConfig, TrainProgress, batch_tensors, on_rayon_worker, open_checkpoint, policy_config, prefetch,
+    prepare_cache, sampled_keys, take_batch, train as run_training,
 };
 use rand::SeedableRng as _;
 
@@ -109,25 +109,29 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     let (mut load, mut forward, mut backward, mut update) = (0.0, 0.0, 0.0, 0.0);
     // The fastest step too: on a shared machine the mean carries the neighbours' load.
     let mut fastest = f64::INFINITY;
-    for i in 0..steps + 2 {
-        let t0 = Instant::now();
-        let batch = sampler.next_batch(&cache, config.data.batch)?;
-        let b = batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)?;
-        let t1 = Instant::now();
-        let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
-        let t2 = Instant::now();
-        let grads = loss.backward()?;
-        let t3 = Instant::now();
-        adam.step(&grads)?;
-        let t4 = Instant::now();
-        if i >= 2 {
-            load += (t1 - t0).as_secs_f64();
-            forward += (t2 - t1).as_secs_f64();
-            backward += (t3 - t2).as_secs_f64();
-            update += (t4 - t3).as_secs_f64();
-            fastest = fastest.min((t4 - t1).as_secs_f64());
+    // On a worker of rayon's pool, as `train` runs its steps (`on_rayon_worker`'s why).
+    on_rayon_worker(|| -> anyhow::Result<()> {
+        for i in 0..steps + 2 {
+            let t0 = Instant::now();
+            let batch = sampler.next_batch(&cache, config.data.batch)?;
+            let b = batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)?;
+            let t1 = Instant::now();
+            let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
+            let t2 = Instant::now();
+            let grads = loss.backward()?;
+            let t3 = Instant::now();
+            adam.step(&grads)?;
+            let t4 = Instant::now();
+            if i >= 2 {
+                load += (t1 - t0).as_secs_f64();
+                forward += (t2 - t1).as_secs_f64();
+                backward += (t3 - t2).as_secs_f64();
+                update += (t4 - t3).as_secs_f64();
+                fastest = fastest.min((t4 - t1).as_secs_f64());
+            }
         }
-    }
+        Ok(())
+    })?;
     let n = steps as f64;
     let step = forward + backward + update;
     println!(
@@ -150,17 +154,19 @@ pub fn bench_train(config: &TrainConfig, steps: usize) -> anyhow::Result<()> {
     println!("  both, one after the other: {:.0} samples/s", n * samples as f64 / (load + step));
     // As `train` runs: each batch prepared on a thread of its own while the step before trains.
     let t = Instant::now();
-    std::thread::scope(|scope| -> anyhow::Result<()> {
-        let batches = prefetch(scope, steps, || {
-            let batch = sampler.next_batch(&cache, config.data.batch)?;
-            batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)
-        });
-        for _ in 0..steps {
-            let b = take_batch(&batches)?;
-            let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
-            adam.step(&loss.backward()?)?;
-        }
-        Ok(())
+    on_rayon_worker(|| {
+        std::thread::scope(|scope| -> anyhow::Result<()> {
+            let batches = prefetch(scope, steps, || {
+                let batch = sampler.next_batch(&cache, config.data.batch)?;
+                batch_tensors(&policy_config, &batch, Crop::Random(&mut rng), &Device::Cpu)
+            });
+            for _ in 0..steps {
+                let b = take_batch(&batches)?;
+                let loss = policy.loss(&b.inputs, &b.actions, b.weights.as_ref(), true)?;
+                adam.step(&loss.backward()?)?;
+            }
+            Ok(())
+        })
     })?;
     println!(
         "  training as `train` runs it (batches prepared a step ahead): {:.0} samples/s",
