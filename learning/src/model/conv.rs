@@ -26,7 +26,9 @@ use candle_nn::{Init, VarBuilder};
 use faer::{MatMut, MatRef};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{CpuFloat, contiguous, lane_sum, matrix, matrix_mut, product, recycle, with_slices};
+use super::cpu_buffers::{
+    CpuFloat, contiguous, lane_sum, matrix, matrix_mut, parallel_zeros, product, recycle, with_slices,
+};
 use super::winograd_conv;
 
 /// A convolution's geometry (kernel, stride and zero padding per axis, as (rows, columns)).
@@ -335,7 +337,7 @@ pub(crate) fn forward_im2col<T: CpuFloat>(
 ) -> Vec<T> {
     let (rows, plane, o) = (d.rows(g), d.plane(), d.out_channels);
     let wk = patch_weights(weight, g, d);
-    let mut out = vec![T::zero(); x.len() / d.image() * o * plane];
+    let mut out = parallel_zeros(x.len() / d.image() * o * plane);
     out.par_chunks_mut(o * plane)
         .zip(x.par_chunks(d.image()))
         .with_min_len(per_thread(x.len() / d.image()))
@@ -472,7 +474,7 @@ pub(crate) fn parallel_backward<T: WithDType, S: Send>(
         (w, b)
     };
     let min_len = per_thread(tasks);
-    let mut dx = dx.map(|(length, chunk)| (vec![T::zero(); length], chunk));
+    let mut dx = dx.map(|(length, chunk)| (parallel_zeros(length), chunk));
     let totals = match dx.as_mut() {
         Some((dx, chunk)) => dx
             .par_chunks_mut(*chunk)

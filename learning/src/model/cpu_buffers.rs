@@ -5,6 +5,7 @@ use std::sync::{Mutex, MutexGuard};
 
 use candle_core::{CpuStorage, Layout, Result, Storage, Tensor, WithDType};
 use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
 
 /// The custom CPU ops' element types: candle's, with faer's arithmetic and a [`BufferPool`].
 pub(crate) trait CpuFloat: WithDType + faer::traits::ComplexField + Pooled {}
@@ -79,6 +80,15 @@ pub(crate) fn recycle(storage: CpuStorage) {
         CpuStorage::F64(buffer) => f64::pool().give(buffer),
         _ => {}
     }
+}
+
+/// `len` zeros written by every rayon thread. Why: the ops' outputs and input gradients are tens
+/// of MB, and `vec![zero; len]` is one thread's `memset` (of memory jemalloc reuses) while the
+/// others wait: 1.5% of a step's samples, all at the serial start of an op.
+pub(crate) fn parallel_zeros<T: WithDType>(len: usize) -> Vec<T> {
+    let mut zeros = Vec::with_capacity(len);
+    zeros.par_extend(rayon::iter::repeat_n(T::zero(), len));
+    zeros
 }
 
 /// The slot in which a custom op keeps what its forward leaves for its backward. A panic while

@@ -13,7 +13,7 @@ use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp1, D, DType, Layout, Result, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::cpu_buffers::{contiguous, lock_slot, with_slices};
+use super::cpu_buffers::{contiguous, lock_slot, parallel_zeros, with_slices};
 
 /// The expected (x, y) of each channel's softmax over the image, on a [-1, 1] grid:
 /// `[batch, k, h, w]` → `[batch, 2k]` (x then y per keypoint).
@@ -95,7 +95,7 @@ fn forward<T: WithDType + nalgebra::RealField>(
     let mut out = vec![T::zero(); 2 * maps.len() / plane];
     let tasks = out.par_chunks_mut(2 * MAPS_PER_TASK).zip(maps.par_chunks(MAPS_PER_TASK * plane));
     if keep {
-        let mut attention = vec![T::zero(); maps.len()];
+        let mut attention = parallel_zeros(maps.len());
         tasks.zip(attention.par_chunks_mut(MAPS_PER_TASK * plane)).for_each(|((out, maps), attention)| {
             let maps = maps.chunks_exact(plane).zip(attention.chunks_exact_mut(plane));
             for (point, (m, a)) in out.chunks_exact_mut(2).zip(maps) {

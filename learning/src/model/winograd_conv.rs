@@ -25,7 +25,7 @@ use candle_core::WithDType;
 use rayon::prelude::*;
 
 use super::conv::{ChannelOrder, ConvGeometry, Dims, Gradients, masked_gradient, parallel_backward, per_thread};
-use super::cpu_buffers::{CpuFloat, matrix, matrix_mut, product};
+use super::cpu_buffers::{CpuFloat, matrix, matrix_mut, parallel_zeros, product};
 
 /// Values per transformed tile (4 x 4).
 const XI: usize = 16;
@@ -353,7 +353,7 @@ pub(crate) fn forward<T: CpuFloat>(
     let (o, cp, rows) = (d.out_channels, t.phases, t.rows());
     let u = transformed_weights(weight, d);
     let out_len = o * d.output.0 * d.output.1;
-    let mut out = vec![T::zero(); images * out_len];
+    let mut out = parallel_zeros(images * out_len);
     let one_group = |v: &mut [T], s: &mut ForwardScratch<T>, out: &mut [T], inputs: &[T]| {
         transformed_inputs(inputs, v, &mut s.vectors, &mut s.padded, &t, g, d);
         for xi in 0..XI {
