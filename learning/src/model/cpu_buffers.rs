@@ -82,10 +82,17 @@ pub(crate) fn recycle(storage: CpuStorage) {
     }
 }
 
-/// `len` zeros written by every rayon thread. Why: the ops' outputs and input gradients are tens
-/// of MB, and `vec![zero; len]` is one thread's `memset` (of memory jemalloc reuses) while the
-/// others wait: 1.5% of a step's samples, all at the serial start of an op.
+/// Fewest values that [`parallel_zeros`] writes in parallel: a rollout's single image is zeroed
+/// faster by one thread than a parallel loop starts.
+const PARALLEL_ZEROS: usize = 1 << 18;
+
+/// `len` zeros written by every rayon thread. Why: a training step's outputs and input gradients
+/// are tens of MB, and `vec![zero; len]` is one thread's `memset` (of memory the allocator
+/// reuses) while the others wait: 1.5% of a step's samples, all at the serial start of an op.
 pub(crate) fn parallel_zeros<T: WithDType>(len: usize) -> Vec<T> {
+    if len < PARALLEL_ZEROS {
+        return vec![T::zero(); len];
+    }
     let mut zeros = Vec::with_capacity(len);
     zeros.par_extend(rayon::iter::repeat_n(T::zero(), len));
     zeros
