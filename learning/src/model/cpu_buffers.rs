@@ -84,13 +84,13 @@ pub(crate) fn recycle(storage: CpuStorage) {
 
 /// Fewest values that [`parallel_zeros`] writes in parallel: a rollout's single image is zeroed
 /// faster by one thread than a parallel loop starts.
-const PARALLEL_ZEROS: usize = 1 << 18;
+const MIN_PARALLEL_ZEROS: usize = 1 << 18;
 
 /// `len` zeros written by every rayon thread. Why: a training step's outputs and input gradients
 /// are tens of MB, and `vec![zero; len]` is one thread's `memset` (of memory the allocator
 /// reuses) while the others wait: 1.5% of a step's samples, all at the serial start of an op.
 pub(crate) fn parallel_zeros<T: WithDType>(len: usize) -> Vec<T> {
-    if len < PARALLEL_ZEROS {
+    if len < MIN_PARALLEL_ZEROS {
         return vec![T::zero(); len];
     }
     let mut zeros = Vec::with_capacity(len);
